@@ -1,0 +1,421 @@
+//! The iceoryx2 shared-memory contract.
+//!
+//! One publish-subscribe service per frame type, named `<prefix>/pinpoint/v1/<topic>` (just
+//! `pinpoint/v1/<topic>` when the prefix is empty), so that parallel tests and several landers on
+//! one host do not meet. Every service carries [`ShmHeader`] (or a header that begins with it) as
+//! its iceoryx2 user header. Fixed-size frames are `#[repr(C)]` structs; LIDAR points, range
+//! images and camera pixels are slices behind a fixed header, written in place by the publisher.
+//!
+//! Publishers also ring the event service `<prefix>/pinpoint/v1/notify` after each send, so a
+//! subscriber can sleep until there is data instead of polling.
+//!
+//! All values in these payloads are unchecked wire data: `crate::convert` validates them.
+
+// The ZeroCopySend derive expands to `unsafe impl ZeroCopySend`: the trait's contract is that the
+// type is self-contained (no pointers, no heap), has a stable `#[repr(C)]` layout and the same
+// layout in every process. Every payload below is `#[repr(C)]` and built only from integers,
+// floats and fixed arrays of them, which is what makes each of those impls sound.
+#![allow(unsafe_code)]
+
+use std::fmt::Debug;
+
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+use pinpoint_core::frame::MAX_DOPPLER_BEAMS;
+use pinpoint_core::sensor::MAX_SENSOR_ID_LEN;
+
+/// Bytes reserved for the sensor id in [`ShmHeader`].
+pub const SENSOR_ID_BYTES: usize = MAX_SENSOR_ID_LEN + 1;
+
+/// Samples a subscriber can hold before the oldest is overwritten. Sized for a 200 Hz IMU with
+/// the subscriber thread asleep for up to 250 ms.
+pub const SUBSCRIBER_BUFFER: usize = 64;
+
+/// Publishers one topic may have (acquisition processes, replay tools, tests).
+pub const MAX_PUBLISHERS: usize = 16;
+
+/// Subscribers one topic may have.
+pub const MAX_SUBSCRIBERS: usize = 8;
+
+/// The fixed header of every frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmHeader")]
+pub struct ShmHeader {
+    pub t_ns: u64,
+    pub seq: u64,
+    /// Bytes of `sensor_id` in use.
+    pub sensor_id_len: u32,
+    pub sensor_id: [u8; SENSOR_ID_BYTES],
+}
+
+/// Why a header could not be built.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("sensor id {id:?} is {len} bytes, longer than the {MAX_SENSOR_ID_LEN} bytes the shared-memory header holds")]
+pub struct SensorIdTooLong {
+    pub id: String,
+    pub len: usize,
+}
+
+impl ShmHeader {
+    pub fn new(t_ns: u64, seq: u64, sensor_id: &str) -> Result<Self, SensorIdTooLong> {
+        let bytes = sensor_id.as_bytes();
+        if bytes.len() > MAX_SENSOR_ID_LEN {
+            return Err(SensorIdTooLong {
+                id: sensor_id.to_owned(),
+                len: bytes.len(),
+            });
+        }
+        let mut id = [0u8; SENSOR_ID_BYTES];
+        for (dst, src) in id.iter_mut().zip(bytes) {
+            *dst = *src;
+        }
+        Ok(ShmHeader {
+            t_ns,
+            seq,
+            sensor_id_len: bytes.len() as u32,
+            sensor_id: id,
+        })
+    }
+
+    /// The id bytes as sent (checked later by `convert`).
+    pub fn sensor_id_bytes(&self) -> &[u8] {
+        let len = (self.sensor_id_len as usize).min(SENSOR_ID_BYTES);
+        self.sensor_id.get(..len).unwrap_or(&[])
+    }
+}
+
+/// A 3-vector in a `#[repr(C)]` payload.
+pub type ShmVec3 = [f64; 3];
+
+/// A quaternion, scalar first (w, x, y, z).
+pub type ShmQuat = [f64; 4];
+
+/// A rigid transform parent <- child.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmPose")]
+pub struct ShmPose {
+    pub rotation: ShmQuat,
+    pub translation_m: ShmVec3,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmImu")]
+pub struct ShmImu {
+    pub angular_rate_rad_s: ShmVec3,
+    pub specific_force_m_s2: ShmVec3,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmDopplerBeam")]
+pub struct ShmDopplerBeam {
+    pub direction_body: ShmVec3,
+    pub carrier_hz: f64,
+    pub doppler_shift_hz: f64,
+    pub quality: f32,
+    pub _reserved: u32,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmDoppler")]
+pub struct ShmDoppler {
+    /// Beams in use, 1..=8.
+    pub beam_count: u32,
+    pub _reserved: u32,
+    pub beams: [ShmDopplerBeam; MAX_DOPPLER_BEAMS],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmAltimeter")]
+pub struct ShmAltimeter {
+    pub time_of_flight_s: f64,
+    pub beam_direction_body: ShmVec3,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmStarTracker")]
+pub struct ShmStarTracker {
+    pub attitude: ShmQuat,
+    pub sigma_rad: f64,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmSunSensor")]
+pub struct ShmSunSensor {
+    pub sun_direction_body: ShmVec3,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmNavFix")]
+pub struct ShmNavFix {
+    pub position_map_m: ShmVec3,
+    pub sigma_m: ShmVec3,
+}
+
+/// One LIDAR return in the sensor frame, metres.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmLidarPoint")]
+pub struct ShmLidarPoint {
+    pub xyz_m: [f32; 3],
+}
+
+/// User header of the `lidar_points` topic; the payload is `[ShmLidarPoint]`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmLidarPointsHeader")]
+pub struct ShmLidarPointsHeader {
+    pub header: ShmHeader,
+    /// body <- sensor.
+    pub extrinsics: ShmPose,
+}
+
+/// Ray model codes of [`ShmRangeImageHeader::ray_model`] (as `RayModelKind` in the proto).
+pub const RAY_MODEL_PINHOLE: u32 = 1;
+
+/// User header of the `lidar_range_image` topic; the payload is `[f32]` ranges, row-major,
+/// 0 = no return.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmRangeImageHeader")]
+pub struct ShmRangeImageHeader {
+    pub header: ShmHeader,
+    pub extrinsics: ShmPose,
+    pub rows: u32,
+    pub cols: u32,
+    pub ray_model: u32,
+    pub _reserved: u32,
+    pub horizontal_fov_rad: f64,
+    pub vertical_fov_rad: f64,
+}
+
+/// User header of the `camera` topic; the payload is the pixel bytes (16-bit: little-endian).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmCameraHeader")]
+pub struct ShmCameraHeader {
+    pub header: ShmHeader,
+    pub width: u32,
+    pub height: u32,
+    pub bit_depth: u32,
+    pub _reserved: u32,
+    /// fx, fy, cx, cy in pixels.
+    pub intrinsics: [f64; 4],
+    /// body <- camera.
+    pub extrinsics: ShmPose,
+}
+
+/// The topics of the contract.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Topic {
+    Imu,
+    Doppler,
+    Altimeter,
+    StarTracker,
+    SunSensor,
+    NavFix,
+    LidarPoints,
+    LidarRangeImage,
+    Camera,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 9] = [
+        Topic::Imu,
+        Topic::Doppler,
+        Topic::Altimeter,
+        Topic::StarTracker,
+        Topic::SunSensor,
+        Topic::NavFix,
+        Topic::LidarPoints,
+        Topic::LidarRangeImage,
+        Topic::Camera,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Topic::Imu => "imu",
+            Topic::Doppler => "doppler",
+            Topic::Altimeter => "altimeter",
+            Topic::StarTracker => "star_tracker",
+            Topic::SunSensor => "sun_sensor",
+            Topic::NavFix => "nav_fix",
+            Topic::LidarPoints => "lidar_points",
+            Topic::LidarRangeImage => "lidar_range_image",
+            Topic::Camera => "camera",
+        }
+    }
+}
+
+/// The name of the event service publishers ring after each send.
+pub const NOTIFY_TOPIC: &str = "notify";
+
+/// Full iceoryx2 service name of a topic under a prefix.
+pub fn service_name(prefix: &str, topic: &str) -> String {
+    let prefix = prefix.trim_matches('/');
+    if prefix.is_empty() {
+        format!("pinpoint/v1/{topic}")
+    } else {
+        format!("{prefix}/pinpoint/v1/{topic}")
+    }
+}
+
+/// Why a shared-memory port could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum ShmError {
+    #[error("invalid iceoryx2 service name {name:?}: {detail}")]
+    ServiceName { name: String, detail: String },
+    #[error("cannot open or create iceoryx2 service {name:?}: {detail}")]
+    Service { name: String, detail: String },
+    #[error("cannot create iceoryx2 node: {0}")]
+    Node(String),
+    #[error("cannot create a {port} port on {name:?}: {detail}")]
+    Port {
+        port: &'static str,
+        name: String,
+        detail: String,
+    },
+    #[error("cannot send on {name:?}: {detail}")]
+    Send { name: String, detail: String },
+    #[error("cannot receive on {name:?}: {detail}")]
+    Receive { name: String, detail: String },
+    #[error(transparent)]
+    SensorId(#[from] SensorIdTooLong),
+}
+
+/// A node for Pinpoint ports. Signal handling is left to the application (tokio in pinpointd).
+pub fn node() -> Result<Node<ipc::Service>, ShmError> {
+    NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| ShmError::Node(format!("{e:?}")))
+}
+
+fn parse_name(name: &str) -> Result<ServiceName, ShmError> {
+    ServiceName::new(name).map_err(|e| ShmError::ServiceName {
+        name: name.to_owned(),
+        detail: format!("{e:?}"),
+    })
+}
+
+/// Port factory of a fixed-size topic.
+pub type FixedService<P> = publish_subscribe::PortFactory<ipc::Service, P, ShmHeader>;
+/// Port factory of a slice topic.
+pub type SliceService<T, H> = publish_subscribe::PortFactory<ipc::Service, [T], H>;
+
+/// Opens (or creates) a fixed-size topic with the contract's quality of service. Publishers and
+/// subscribers call the same function, so both sides ask for the same settings.
+pub fn open_fixed<P: Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+    topic: Topic,
+) -> Result<FixedService<P>, ShmError> {
+    let name = service_name(prefix, topic.as_str());
+    node.service_builder(&parse_name(&name)?)
+        .publish_subscribe::<P>()
+        .user_header::<ShmHeader>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .open_or_create()
+        .map_err(|e| ShmError::Service {
+            name,
+            detail: format!("{e:?}"),
+        })
+}
+
+/// Opens (or creates) a slice topic (LIDAR, camera) with header `H`.
+pub fn open_slice<T: Debug + ZeroCopySend, H: Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+    topic: Topic,
+) -> Result<SliceService<T, H>, ShmError> {
+    let name = service_name(prefix, topic.as_str());
+    node.service_builder(&parse_name(&name)?)
+        .publish_subscribe::<[T]>()
+        .user_header::<H>()
+        .enable_safe_overflow(true)
+        // Big frames: a short queue keeps shared memory small; the newest frame wins.
+        .subscriber_max_buffer_size(4)
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .open_or_create()
+        .map_err(|e| ShmError::Service {
+            name,
+            detail: format!("{e:?}"),
+        })
+}
+
+/// Opens (or creates) the wake-up event service of a prefix.
+pub fn open_notify(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+) -> Result<event::PortFactory<ipc::Service>, ShmError> {
+    let name = service_name(prefix, NOTIFY_TOPIC);
+    node.service_builder(&parse_name(&name)?)
+        .event()
+        .max_notifiers(MAX_PUBLISHERS * Topic::ALL.len())
+        .max_listeners(MAX_SUBSCRIBERS)
+        .open_or_create()
+        .map_err(|e| ShmError::Service {
+            name,
+            detail: format!("{e:?}"),
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_live_under_the_prefix() {
+        assert_eq!(service_name("", "imu"), "pinpoint/v1/imu");
+        assert_eq!(service_name("lander-2/", "imu"), "lander-2/pinpoint/v1/imu");
+    }
+
+    #[test]
+    fn header_keeps_the_sensor_id() {
+        let h = ShmHeader::new(1, 2, "camera0").unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(h.sensor_id_bytes(), b"camera0");
+        assert!(ShmHeader::new(1, 2, &"x".repeat(40)).is_err());
+    }
+
+    #[test]
+    fn a_sample_crosses_a_real_iceoryx2_service() {
+        let prefix = format!("pinpoint-proto-test-{}", std::process::id());
+        let node = node().unwrap_or_else(|e| panic!("{e}"));
+        let service =
+            open_fixed::<ShmImu>(&node, &prefix, Topic::Imu).unwrap_or_else(|e| panic!("{e}"));
+        let subscriber = service
+            .subscriber_builder()
+            .create()
+            .unwrap_or_else(|e| panic!("{e:?}"));
+        let publisher = service
+            .publisher_builder()
+            .create()
+            .unwrap_or_else(|e| panic!("{e:?}"));
+        let mut sample = publisher.loan_uninit().unwrap_or_else(|e| panic!("{e:?}"));
+        *sample.user_header_mut() = ShmHeader::new(7, 1, "imu0").unwrap_or_else(|e| panic!("{e}"));
+        let sample = sample.write_payload(ShmImu {
+            angular_rate_rad_s: [0.1, 0.2, 0.3],
+            specific_force_m_s2: [0.0, 0.0, 1.62],
+        });
+        sample.send().unwrap_or_else(|e| panic!("{e:?}"));
+        let got = subscriber
+            .receive()
+            .unwrap_or_else(|e| panic!("{e:?}"))
+            .unwrap_or_else(|| panic!("no sample"));
+        assert_eq!(got.user_header().t_ns, 7);
+        assert_eq!(got.payload().specific_force_m_s2[2], 1.62);
+    }
+}

@@ -1,0 +1,17 @@
+//! pinpoint-core: the sans-IO algorithms of Pinpoint.
+//!
+//! No runtime, no sockets, no files, no clock: time and data come in as arguments, and every
+//! function is deterministic. The service (`pinpoint-service`) owns the I/O around it.
+//!
+//! - [`frame`]: validated sensor frames in domain types (what `pinpoint-proto::convert` yields).
+//! - [`sensor`]: sensor kinds and ids.
+//! - [`state`]: the lander state and its estimators.
+//! - [`terrain`]: map grids and elevation maps.
+
+pub mod frame;
+pub mod sensor;
+pub mod state;
+pub mod terrain;
+
+/// Speed of light in vacuum, m/s.
+pub const SPEED_OF_LIGHT_M_S: f64 = 299_792_458.0;

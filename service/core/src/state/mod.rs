@@ -1,0 +1,15 @@
+//! The lander state and its estimators.
+//!
+//! - [`lander`]: [`LanderState`], the estimate the guidance computer flies on, field by field
+//!   available or not, with the reason.
+//! - [`latest`]: the baseline stage: the newest measurement of each sensor, passed through
+//!   unfiltered, and per-sensor health.
+
+pub mod lander;
+pub mod latest;
+
+pub use lander::{
+    AttitudeEstimate, Estimate, HealthStatus, LanderState, ScalarEstimate, SensorHealth,
+    SlopeEstimate, Unavailable, VectorEstimate,
+};
+pub use latest::{LatestMeasurements, SensorSpec};
