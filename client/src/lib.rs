@@ -1,1 +1,15 @@
+//! pinpoint-client: talk to `pinpointd` from other programs.
+//!
+//! - [`PerceptionClient`]: typed gRPC queries and streams (the guidance computer's view).
+//! - [`GrpcPublisher`]: send frames over the gRPC `Ingest` service.
+//! - [`ShmPublisher`]: send frames over iceoryx2 shared memory, as the acquisition processes do.
+//!
+//! The `pinpoint` CLI (src/bin/pinpoint.rs) is built on these.
 
+mod error;
+mod grpc;
+mod shm_publisher;
+
+pub use error::ClientError;
+pub use grpc::{DEFAULT_SERVER, GrpcPublisher, PerceptionClient};
+pub use shm_publisher::{ShmPublishError, ShmPublisher};

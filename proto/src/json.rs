@@ -45,9 +45,12 @@ pub fn from_json<M: Message + Default>(full_name: &str, text: &str) -> Result<M,
         message: full_name.to_owned(),
         detail,
     };
-    let dynamic = DynamicMessage::deserialize(desc, &mut de).map_err(|e| parse_err(e.to_string()))?;
+    let dynamic =
+        DynamicMessage::deserialize(desc, &mut de).map_err(|e| parse_err(e.to_string()))?;
     de.end().map_err(|e| parse_err(e.to_string()))?;
-    dynamic.transcode_to::<M>().map_err(|e| parse_err(e.to_string()))
+    dynamic
+        .transcode_to::<M>()
+        .map_err(|e| parse_err(e.to_string()))
 }
 
 /// Writes a message of type `full_name` as a JSON value (canonical mapping: lowerCamelCase

@@ -12,7 +12,12 @@ pub mod json;
 pub mod shm;
 
 /// Generated protobuf code for package `pinpoint.v1`.
-#[allow(missing_docs, clippy::all, clippy::pedantic, missing_debug_implementations)]
+#[allow(
+    missing_docs,
+    clippy::all,
+    clippy::pedantic,
+    missing_debug_implementations
+)]
 pub mod v1 {
     tonic::include_proto!("pinpoint.v1");
 }

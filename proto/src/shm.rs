@@ -52,7 +52,9 @@ pub struct ShmHeader {
 
 /// Why a header could not be built.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("sensor id {id:?} is {len} bytes, longer than the {MAX_SENSOR_ID_LEN} bytes the shared-memory header holds")]
+#[error(
+    "sensor id {id:?} is {len} bytes, longer than the {MAX_SENSOR_ID_LEN} bytes the shared-memory header holds"
+)]
 pub struct SensorIdTooLong {
     pub id: String,
     pub len: usize,

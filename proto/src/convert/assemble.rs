@@ -9,9 +9,8 @@ use nalgebra::Point3;
 use super::FrameError;
 use super::check::{finite, in_range, pose, positive, shape_len, unit_quat, unit3, vec3};
 use pinpoint_core::frame::{
-    AltimeterRange, CameraImage, CameraIntrinsics, DopplerBeam, DopplerEpoch, ImuSample,
-    LidarData, LidarScan, MAX_DOPPLER_BEAMS, NavFix, Payload, Pixels, RayModel, StarTrackerFix,
-    SunSighting,
+    AltimeterRange, CameraImage, CameraIntrinsics, DopplerBeam, DopplerEpoch, ImuSample, LidarData,
+    LidarScan, MAX_DOPPLER_BEAMS, NavFix, Payload, Pixels, RayModel, StarTrackerFix, SunSighting,
 };
 
 /// Plausibility limits: values beyond these are sensor faults, not measurements.
@@ -36,7 +35,11 @@ use limits::*;
 
 pub fn imu(rate_rad_s: [f64; 3], force_m_s2: [f64; 3]) -> Result<Payload, FrameError> {
     Ok(Payload::Imu(ImuSample {
-        angular_rate_body_rad_s: vec3("imu.angular_rate_rad_s", rate_rad_s, MAX_ANGULAR_RATE_RAD_S)?,
+        angular_rate_body_rad_s: vec3(
+            "imu.angular_rate_rad_s",
+            rate_rad_s,
+            MAX_ANGULAR_RATE_RAD_S,
+        )?,
         specific_force_body_m_s2: vec3(
             "imu.specific_force_m_s2",
             force_m_s2,
@@ -226,9 +229,16 @@ pub struct CameraShape {
     pub intrinsics: [f64; 4],
 }
 
-pub fn camera(extrinsics: PoseValues, shape: CameraShape, pixels: &[u8]) -> Result<Payload, FrameError> {
+pub fn camera(
+    extrinsics: PoseValues,
+    shape: CameraShape,
+    pixels: &[u8],
+) -> Result<Payload, FrameError> {
     let extrinsics = pose("camera.extrinsics", extrinsics.0, extrinsics.1)?;
-    for (name, side) in [("camera.width", shape.width), ("camera.height", shape.height)] {
+    for (name, side) in [
+        ("camera.width", shape.width),
+        ("camera.height", shape.height),
+    ] {
         in_range(name, f64::from(side), 1.0, MAX_IMAGE_SIDE as f64)?;
     }
     let n = shape_len(

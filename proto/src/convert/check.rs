@@ -96,9 +96,17 @@ pub fn unit_quat(field: &str, q: [f64; 4]) -> Result<UnitQuaternion<f64>, FrameE
 pub const MAX_LEVER_ARM_M: f64 = 100.0;
 
 /// Extrinsics parent <- child from a quaternion and a translation.
-pub fn pose(field: &str, rotation: [f64; 4], translation_m: [f64; 3]) -> Result<Isometry3<f64>, FrameError> {
+pub fn pose(
+    field: &str,
+    rotation: [f64; 4],
+    translation_m: [f64; 3],
+) -> Result<Isometry3<f64>, FrameError> {
     let r = unit_quat(&format!("{field}.rotation"), rotation)?;
-    let t = vec3(&format!("{field}.translation_m"), translation_m, MAX_LEVER_ARM_M)?;
+    let t = vec3(
+        &format!("{field}.translation_m"),
+        translation_m,
+        MAX_LEVER_ARM_M,
+    )?;
     Ok(Isometry3::from_parts(Translation3::from(t), r))
 }
 
@@ -134,9 +142,13 @@ mod tests {
     #[test]
     fn names_the_field() {
         let e = unit3("doppler.beams[1].direction_body", [1.0, 1.0, 0.0]);
-        assert!(matches!(e, Err(FrameError::NotUnit { ref field, .. }) if field == "doppler.beams[1].direction_body"));
+        assert!(
+            matches!(e, Err(FrameError::NotUnit { ref field, .. }) if field == "doppler.beams[1].direction_body")
+        );
         let e = vec3("imu.angular_rate_rad_s", [0.0, f64::NAN, 0.0], 10.0);
-        assert!(matches!(e, Err(FrameError::NotFinite { ref field, .. }) if field == "imu.angular_rate_rad_s.y"));
+        assert!(
+            matches!(e, Err(FrameError::NotFinite { ref field, .. }) if field == "imu.angular_rate_rad_s.y")
+        );
     }
 
     proptest! {

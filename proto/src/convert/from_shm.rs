@@ -11,7 +11,10 @@ use crate::shm::{
 };
 use pinpoint_core::frame::{Frame, MAX_DOPPLER_BEAMS, Payload};
 
-fn finish(h: &ShmHeader, payload: impl FnOnce() -> Result<Payload, FrameError>) -> Result<Frame, Rejection> {
+fn finish(
+    h: &ShmHeader,
+    payload: impl FnOnce() -> Result<Payload, FrameError>,
+) -> Result<Frame, Rejection> {
     let id = std::str::from_utf8(h.sensor_id_bytes());
     let claimed = id.ok().map(str::to_owned);
     let result = (|| {
@@ -35,7 +38,9 @@ fn pose(p: &ShmPose) -> assemble::PoseValues {
 }
 
 pub fn imu(h: &ShmHeader, p: &ShmImu) -> Result<Frame, Rejection> {
-    finish(h, || assemble::imu(p.angular_rate_rad_s, p.specific_force_m_s2))
+    finish(h, || {
+        assemble::imu(p.angular_rate_rad_s, p.specific_force_m_s2)
+    })
 }
 
 pub fn doppler(h: &ShmHeader, p: &ShmDoppler) -> Result<Frame, Rejection> {
@@ -49,14 +54,21 @@ pub fn doppler(h: &ShmHeader, p: &ShmDoppler) -> Result<Frame, Rejection> {
             });
         }
         let beams = p.beams.iter().take(n).map(|b| {
-            (b.direction_body, b.carrier_hz, b.doppler_shift_hz, b.quality)
+            (
+                b.direction_body,
+                b.carrier_hz,
+                b.doppler_shift_hz,
+                b.quality,
+            )
         });
         assemble::doppler(beams)
     })
 }
 
 pub fn altimeter(h: &ShmHeader, p: &ShmAltimeter) -> Result<Frame, Rejection> {
-    finish(h, || assemble::altimeter(p.time_of_flight_s, p.beam_direction_body))
+    finish(h, || {
+        assemble::altimeter(p.time_of_flight_s, p.beam_direction_body)
+    })
 }
 
 pub fn star_tracker(h: &ShmHeader, p: &ShmStarTracker) -> Result<Frame, Rejection> {
@@ -71,7 +83,10 @@ pub fn nav_fix(h: &ShmHeader, p: &ShmNavFix) -> Result<Frame, Rejection> {
     finish(h, || assemble::nav_fix(p.position_map_m, p.sigma_m))
 }
 
-pub fn lidar_points(h: &ShmLidarPointsHeader, points: &[ShmLidarPoint]) -> Result<Frame, Rejection> {
+pub fn lidar_points(
+    h: &ShmLidarPointsHeader,
+    points: &[ShmLidarPoint],
+) -> Result<Frame, Rejection> {
     finish(&h.header, || {
         let xyz: Vec<f32> = points.iter().flat_map(|p| p.xyz_m).collect();
         assemble::lidar_points(pose(&h.extrinsics), &xyz)
@@ -143,7 +158,9 @@ mod tests {
             ..Default::default()
         };
         assert!(camera(&cam, &[0u8; 16]).is_ok());
-        let r = camera(&cam, &[0u8; 15]).err().unwrap_or_else(|| panic!("accepted"));
+        let r = camera(&cam, &[0u8; 15])
+            .err()
+            .unwrap_or_else(|| panic!("accepted"));
         assert_eq!(r.error.reason_code(), "length_mismatch");
     }
 }

@@ -58,7 +58,9 @@ impl FrameGate {
 
     /// The configured kind of a sensor id.
     pub fn kind_of(&self, id: &str) -> Option<SensorKind> {
-        SensorId::new(id).ok().and_then(|id| self.kinds.get(&id).copied())
+        SensorId::new(id)
+            .ok()
+            .and_then(|id| self.kinds.get(&id).copied())
     }
 
     /// Admits a converted frame: its sensor must be configured with this kind, and its time
@@ -128,7 +130,10 @@ mod tests {
 
     fn gate() -> FrameGate {
         FrameGate::new(GateConfig {
-            sensors: vec![(id("imu0"), SensorKind::Imu), (id("cam0"), SensorKind::Camera)],
+            sensors: vec![
+                (id("imu0"), SensorKind::Imu),
+                (id("cam0"), SensorKind::Camera),
+            ],
             max_frame_bytes: 1000,
             time_tolerance_ns: 100,
         })
@@ -137,10 +142,16 @@ mod tests {
     #[test]
     fn unknown_sensor_and_wrong_kind_are_rejected() {
         let mut g = gate();
-        let r = g.admit(&imu("imu9", 1)).err().unwrap_or_else(|| panic!("admitted"));
+        let r = g
+            .admit(&imu("imu9", 1))
+            .err()
+            .unwrap_or_else(|| panic!("admitted"));
         assert_eq!(r.error.reason_code(), "unknown_sensor");
         assert!(r.error.to_string().contains("cam0, imu0"));
-        let r = g.admit(&imu("cam0", 1)).err().unwrap_or_else(|| panic!("admitted"));
+        let r = g
+            .admit(&imu("cam0", 1))
+            .err()
+            .unwrap_or_else(|| panic!("admitted"));
         assert_eq!(r.error.reason_code(), "wrong_kind");
     }
 
@@ -149,7 +160,10 @@ mod tests {
         let mut g = gate();
         assert!(g.admit(&imu("imu0", 1_000)).is_ok());
         assert!(g.admit(&imu("imu0", 950)).is_ok());
-        let r = g.admit(&imu("imu0", 800)).err().unwrap_or_else(|| panic!("admitted"));
+        let r = g
+            .admit(&imu("imu0", 800))
+            .err()
+            .unwrap_or_else(|| panic!("admitted"));
         assert_eq!(r.error.reason_code(), "time_backwards");
         assert!(g.admit(&imu("imu0", 1_001)).is_ok());
     }
@@ -158,6 +172,9 @@ mod tests {
     fn size_limit() {
         let g = gate();
         assert!(g.check_size(1000).is_ok());
-        assert_eq!(g.check_size(1001).err().map(|e| e.reason_code()), Some("too_large"));
+        assert_eq!(
+            g.check_size(1001).err().map(|e| e.reason_code()),
+            Some("too_large")
+        );
     }
 }

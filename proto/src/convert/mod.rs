@@ -7,7 +7,8 @@
 //! - [`from_shm`]: iceoryx2 payloads -> domain `Frame`;
 //! - [`gate`]: the checks that need configuration or history (size limit, known sensor ids,
 //!   time going backwards), in front of both;
-//! - [`outputs`]: domain results (state, maps, stats) -> protobuf messages;
+//! - [`outputs`]: domain results (state, maps) -> protobuf messages;
+//! - [`to_wire`]: domain frames -> protobuf frames, for publishers;
 //! - [`check`]: the field checks the others share (finite, unit, in range).
 
 mod assemble;
@@ -16,6 +17,7 @@ mod error;
 pub mod from_shm;
 pub mod gate;
 pub mod outputs;
+pub mod to_wire;
 pub mod wire;
 
 pub use assemble::limits;

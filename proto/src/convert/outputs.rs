@@ -20,7 +20,8 @@ pub fn vector3(v: &Vector3<f64>) -> v1::Vector3 {
 
 fn covariance(c: &Option<Matrix3<f64>>) -> Vec<f64> {
     // nalgebra is column-major; the wire is row-major.
-    c.map(|c| c.transpose().as_slice().to_vec()).unwrap_or_default()
+    c.map(|c| c.transpose().as_slice().to_vec())
+        .unwrap_or_default()
 }
 
 fn vector_estimate(e: &VectorEstimate) -> v1::Vector3Estimate {
@@ -102,9 +103,24 @@ pub fn lander_state(s: &LanderState, snapshot_seq: u64) -> v1::LanderState {
     let mut un = Vec::new();
     v1::LanderState {
         t_ns: s.t_ns,
-        position_map_m: field("position_map_m", &s.position_map_m, vector_estimate, &mut un),
-        velocity_map_m_s: field("velocity_map_m_s", &s.velocity_map_m_s, vector_estimate, &mut un),
-        velocity_body_m_s: field("velocity_body_m_s", &s.velocity_body_m_s, vector_estimate, &mut un),
+        position_map_m: field(
+            "position_map_m",
+            &s.position_map_m,
+            vector_estimate,
+            &mut un,
+        ),
+        velocity_map_m_s: field(
+            "velocity_map_m_s",
+            &s.velocity_map_m_s,
+            vector_estimate,
+            &mut un,
+        ),
+        velocity_body_m_s: field(
+            "velocity_body_m_s",
+            &s.velocity_body_m_s,
+            vector_estimate,
+            &mut un,
+        ),
         attitude: field("attitude", &s.attitude, attitude_estimate, &mut un),
         angular_rate_body_rad_s: field(
             "angular_rate_body_rad_s",
@@ -112,7 +128,12 @@ pub fn lander_state(s: &LanderState, snapshot_seq: u64) -> v1::LanderState {
             vector_estimate,
             &mut un,
         ),
-        altitude_agl_m: field("altitude_agl_m", &s.altitude_agl_m, scalar_estimate, &mut un),
+        altitude_agl_m: field(
+            "altitude_agl_m",
+            &s.altitude_agl_m,
+            scalar_estimate,
+            &mut un,
+        ),
         gravity_direction_map: field(
             "gravity_direction_map",
             &s.gravity_direction_map,
@@ -125,7 +146,12 @@ pub fn lander_state(s: &LanderState, snapshot_seq: u64) -> v1::LanderState {
             vector_estimate,
             &mut un,
         ),
-        time_to_contact_s: field("time_to_contact_s", &s.time_to_contact_s, scalar_estimate, &mut un),
+        time_to_contact_s: field(
+            "time_to_contact_s",
+            &s.time_to_contact_s,
+            scalar_estimate,
+            &mut un,
+        ),
         ground_slope: field("ground_slope", &s.ground_slope, slope_estimate, &mut un),
         sensors: s.sensors.iter().map(health).collect(),
         unavailable: un,
@@ -163,7 +189,12 @@ pub fn subgrid(
     let stride = stride.max(1) as usize;
     let (row0, col0, rows, cols) = match region {
         None => (0, 0, g.rows, g.cols),
-        Some(r) => (r.row as usize, r.col as usize, r.rows as usize, r.cols as usize),
+        Some(r) => (
+            r.row as usize,
+            r.col as usize,
+            r.rows as usize,
+            r.cols as usize,
+        ),
     };
     if rows == 0 || cols == 0 || row0 + rows > g.rows || col0 + cols > g.cols {
         return Err(RegionError(format!(
@@ -197,12 +228,19 @@ pub fn subgrid(
 
 pub fn dem(d: &Dem, region: Option<&v1::GridRegion>, stride: u32) -> Result<v1::Dem, RegionError> {
     let (geometry, idx) = subgrid(&d.geometry, region, stride)?;
-    let pick_f = |v: &[f32]| idx.iter().map(|&i| v.get(i).copied().unwrap_or(f32::NAN)).collect();
+    let pick_f = |v: &[f32]| {
+        idx.iter()
+            .map(|&i| v.get(i).copied().unwrap_or(f32::NAN))
+            .collect()
+    };
     Ok(v1::Dem {
         geometry: Some(grid_geometry(&geometry)),
         elevation_m: pick_f(&d.elevation_m),
         sigma_m: pick_f(&d.sigma_m),
-        sample_count: idx.iter().map(|&i| d.sample_count.get(i).copied().unwrap_or(0)).collect(),
+        sample_count: idx
+            .iter()
+            .map(|&i| d.sample_count.get(i).copied().unwrap_or(0))
+            .collect(),
         t_ns: d.t_ns,
         method: d.method.to_owned(),
     })

@@ -17,7 +17,8 @@ fn vec3(field: &str, v: Option<&v1::Vector3>) -> Result<[f64; 3], FrameError> {
 }
 
 fn quat(field: &str, q: Option<&v1::Quaternion>) -> Result<[f64; 4], FrameError> {
-    q.map(|q| [q.w, q.x, q.y, q.z]).ok_or_else(|| missing(field))
+    q.map(|q| [q.w, q.x, q.y, q.z])
+        .ok_or_else(|| missing(field))
 }
 
 fn pose(field: &str, p: Option<&v1::Pose>) -> Result<PoseValues, FrameError> {
@@ -88,7 +89,10 @@ fn convert(frame: &v1::SensorFrame) -> Result<Frame, FrameError> {
         }
         Wire::Altimeter(f) => assemble::altimeter(
             f.time_of_flight_s,
-            vec3("altimeter.beam_direction_body", f.beam_direction_body.as_ref())?,
+            vec3(
+                "altimeter.beam_direction_body",
+                f.beam_direction_body.as_ref(),
+            )?,
         )?,
         Wire::StarTracker(f) => assemble::star_tracker(
             quat("star_tracker.attitude", f.attitude.as_ref())?,
@@ -183,7 +187,9 @@ mod tests {
                 specific_force_m_s2: v(0.0, 0.0, 1.62),
             })),
         };
-        let r = frame_from_wire(&frame).err().unwrap_or_else(|| panic!("accepted"));
+        let r = frame_from_wire(&frame)
+            .err()
+            .unwrap_or_else(|| panic!("accepted"));
         assert_eq!(r.sensor_id.as_deref(), Some("imu0"));
         assert_eq!(r.error.reason_code(), "not_finite");
         assert!(r.error.to_string().contains("imu.angular_rate_rad_s.y"));
@@ -215,7 +221,9 @@ mod tests {
                 })),
             })),
         };
-        let r = frame_from_wire(&frame).err().unwrap_or_else(|| panic!("accepted"));
+        let r = frame_from_wire(&frame)
+            .err()
+            .unwrap_or_else(|| panic!("accepted"));
         assert_eq!(r.error.reason_code(), "length_mismatch");
         assert!(r.error.to_string().contains("16 expected"), "{}", r.error);
     }
@@ -233,7 +241,9 @@ mod tests {
                 }],
             })),
         };
-        let r = frame_from_wire(&frame).err().unwrap_or_else(|| panic!("accepted"));
+        let r = frame_from_wire(&frame)
+            .err()
+            .unwrap_or_else(|| panic!("accepted"));
         assert_eq!(r.error.reason_code(), "not_unit");
         let r = frame_from_wire(&v1::SensorFrame { frame: None })
             .err()

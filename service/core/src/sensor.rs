@@ -3,7 +3,9 @@
 use std::fmt;
 
 /// The kinds of sensor Pinpoint takes frames from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum SensorKind {
     Imu,
@@ -106,7 +108,13 @@ mod tests {
         assert!(SensorId::new("imu0").is_ok());
         assert!(SensorId::new("lidar.flash-1_a").is_ok());
         assert_eq!(SensorId::new(""), Err(SensorIdError::Empty));
-        assert!(matches!(SensorId::new(&"x".repeat(32)), Err(SensorIdError::TooLong { len: 32 })));
-        assert!(matches!(SensorId::new("a b"), Err(SensorIdError::BadCharacter { .. })));
+        assert!(matches!(
+            SensorId::new(&"x".repeat(32)),
+            Err(SensorIdError::TooLong { len: 32 })
+        ));
+        assert!(matches!(
+            SensorId::new("a b"),
+            Err(SensorIdError::BadCharacter { .. })
+        ));
     }
 }

@@ -26,7 +26,8 @@ pub struct SensorSpec {
     pub stale_after_ns: u64,
 }
 
-const NOT_ESTIMATED: &str = "not estimated by this build: the state estimator stage is not in the pipeline yet";
+const NOT_ESTIMATED: &str =
+    "not estimated by this build: the state estimator stage is not in the pipeline yet";
 
 /// The newest frame of each sensor.
 #[derive(Debug, Clone)]
@@ -80,7 +81,9 @@ impl LatestMeasurements {
             (None, None) => Err(Unavailable::new(
                 "no pose yet: needs a star tracker attitude and a nav fix",
             )),
-            (None, _) => Err(Unavailable::new("no pose yet: needs a star tracker attitude")),
+            (None, _) => Err(Unavailable::new(
+                "no pose yet: needs a star tracker attitude",
+            )),
             (_, None) => Err(Unavailable::new("no pose yet: needs a nav fix")),
         }
     }
@@ -125,7 +128,9 @@ impl LatestMeasurements {
         state.position_map_m = match &self.nav_fix {
             Some((_, fix)) => Ok(VectorEstimate {
                 value: fix.position_map_m,
-                covariance: Some(Matrix3::from_diagonal(&fix.sigma_m.component_mul(&fix.sigma_m))),
+                covariance: Some(Matrix3::from_diagonal(
+                    &fix.sigma_m.component_mul(&fix.sigma_m),
+                )),
                 source: "nav_fix",
             }),
             None => Err(missing("nav_fix")),
@@ -205,7 +210,10 @@ mod tests {
             }),
         ));
         let s = latest.state();
-        let pos = s.position_map_m.clone().unwrap_or_else(|u| panic!("{}", u.reason));
+        let pos = s
+            .position_map_m
+            .clone()
+            .unwrap_or_else(|u| panic!("{}", u.reason));
         assert_eq!(pos.value, Vector3::new(1.0, 2.0, 300.0));
         assert_eq!(pos.covariance.map(|c| c[(2, 2)]), Some(9.0));
         assert!(s.attitude.is_err());

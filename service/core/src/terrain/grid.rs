@@ -22,7 +22,11 @@ pub enum GridError {
     #[error("origin must be finite, got ({0}, {1})")]
     BadOrigin(f64, f64),
     #[error("rows and cols must be in 1..={max}, got {rows} x {cols}")]
-    BadShape { rows: usize, cols: usize, max: usize },
+    BadShape {
+        rows: usize,
+        cols: usize,
+        max: usize,
+    },
 }
 
 impl GridGeometry {

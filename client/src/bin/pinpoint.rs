@@ -1,0 +1,410 @@
+//! `pinpoint`: the command-line client of pinpointd.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use pinpoint_client::{DEFAULT_SERVER, GrpcPublisher, PerceptionClient, ShmPublisher};
+use pinpoint_proto::{json, v1};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "pinpoint",
+    version,
+    about = "Query and feed pinpointd, the Pinpoint lunar-landing perception service",
+    long_about = "Query and feed pinpointd, the Pinpoint lunar-landing perception service.\n\n\
+        Queries go over gRPC (--server, default http://127.0.0.1:50051). Frames can be published over \
+        gRPC or over iceoryx2 shared memory on the same host (--prefix). Exit status: 0 on success, \
+        1 when the server answered with an error or rejected frames, 2 on bad usage or input, \
+        3 when the server cannot be reached."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, clap::Args)]
+struct ServerArgs {
+    /// gRPC address of pinpointd.
+    #[arg(long, default_value = DEFAULT_SERVER, env = "PINPOINT_SERVER")]
+    server: String,
+    /// Print protobuf canonical JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Via {
+    /// iceoryx2 shared memory (same host).
+    Shm,
+    /// The gRPC Ingest service.
+    Grpc,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Print the lander state: each field with its uncertainty, or why it is unavailable.
+    State(ServerArgs),
+    /// Print the ranked landing sites.
+    Site {
+        #[command(flatten)]
+        server: ServerArgs,
+        /// How many sites.
+        #[arg(long, default_value_t = 3)]
+        top_k: u32,
+    },
+    /// Print ingest counters: frames accepted, rejected (per reason), dropped, per sensor.
+    Stats(ServerArgs),
+    /// Stream the lander state as it changes (Ctrl-C to stop).
+    Watch {
+        #[command(flatten)]
+        server: ServerArgs,
+        /// Most states per second (0: every snapshot).
+        #[arg(long, default_value_t = 2.0)]
+        rate_hz: f64,
+        /// Stop after this many states.
+        #[arg(long)]
+        count: Option<u64>,
+    },
+    /// Publish frames from a JSON-lines file: one pinpoint.v1.SensorFrame per line in protobuf's
+    /// canonical JSON mapping (blank lines are skipped). Every line is parsed before anything is
+    /// sent; a line that does not parse is reported with its number.
+    Publish {
+        /// The file, or - for standard input.
+        file: PathBuf,
+        /// Transport.
+        #[arg(long, value_enum)]
+        via: Via,
+        /// gRPC address of pinpointd (with --via grpc).
+        #[arg(long, default_value = DEFAULT_SERVER, env = "PINPOINT_SERVER")]
+        server: String,
+        /// iceoryx2 service-name prefix (with --via shm); must match pinpointd's ingest.shm_prefix.
+        #[arg(long, default_value = "", env = "PINPOINT_SHM_PREFIX")]
+        prefix: String,
+    },
+}
+
+/// A failure with its exit status.
+struct Failure {
+    code: u8,
+    message: String,
+}
+
+fn fail(code: u8, message: impl Into<String>) -> Failure {
+    Failure {
+        code,
+        message: message.into(),
+    }
+}
+
+impl From<pinpoint_client::ClientError> for Failure {
+    fn from(e: pinpoint_client::ClientError) -> Self {
+        let code = match e {
+            pinpoint_client::ClientError::Connect { .. } => 3,
+            pinpoint_client::ClientError::BadUrl { .. } => 2,
+            pinpoint_client::ClientError::Rpc(_) => 1,
+        };
+        fail(code, e.to_string())
+    }
+}
+
+fn print_json<M: prost::Message>(name: &str, m: &M) -> Result<(), Failure> {
+    let v = json::to_json(name, m).map_err(|e| fail(1, e.to_string()))?;
+    println!("{v}");
+    Ok(())
+}
+
+fn fmt_vec(v: &Option<v1::Vector3>) -> String {
+    v.as_ref().map_or("-".into(), |v| {
+        format!("({:.3}, {:.3}, {:.3})", v.x, v.y, v.z)
+    })
+}
+
+fn sigma_of(cov: &[f64]) -> String {
+    if cov.len() == 9 {
+        let s: Vec<String> = [0, 4, 8]
+            .iter()
+            .map(|&i| format!("{:.3}", cov.get(i).copied().unwrap_or(f64::NAN).sqrt()))
+            .collect();
+        format!(" ± ({})", s.join(", "))
+    } else {
+        String::new()
+    }
+}
+
+fn print_state(s: &v1::LanderState) {
+    println!(
+        "t = {:.3} s (snapshot {})",
+        s.t_ns as f64 * 1e-9,
+        s.snapshot_seq
+    );
+    let vec_fields: [(&str, &Option<v1::Vector3Estimate>); 6] = [
+        ("position_map_m", &s.position_map_m),
+        ("velocity_map_m_s", &s.velocity_map_m_s),
+        ("velocity_body_m_s", &s.velocity_body_m_s),
+        ("angular_rate_body_rad_s", &s.angular_rate_body_rad_s),
+        ("gravity_direction_map", &s.gravity_direction_map),
+        ("gravity_direction_body", &s.gravity_direction_body),
+    ];
+    for (name, e) in vec_fields {
+        if let Some(e) = e {
+            println!(
+                "  {name:<24} {}{}  [{}]",
+                fmt_vec(&e.value),
+                sigma_of(&e.covariance),
+                e.source
+            );
+        }
+    }
+    if let Some(a) = &s.attitude {
+        let q = a.attitude.clone().unwrap_or_default();
+        println!(
+            "  {:<24} (w {:.5}, x {:.5}, y {:.5}, z {:.5}){}  [{}]",
+            "attitude",
+            q.w,
+            q.x,
+            q.y,
+            q.z,
+            sigma_of(&a.covariance),
+            a.source
+        );
+    }
+    for (name, e) in [
+        ("altitude_agl_m", &s.altitude_agl_m),
+        ("time_to_contact_s", &s.time_to_contact_s),
+    ] {
+        if let Some(e) = e {
+            println!(
+                "  {name:<24} {:.3} ± {:.3}  [{}]",
+                e.value, e.sigma, e.source
+            );
+        }
+    }
+    if let Some(g) = &s.ground_slope {
+        println!(
+            "  {:<24} {:.2} deg  [{}]",
+            "ground_slope",
+            g.slope_rad.to_degrees(),
+            g.source
+        );
+    }
+    for u in &s.unavailable {
+        println!("  {:<24} unavailable: {}", u.field, u.reason);
+    }
+    println!("  sensors:");
+    for h in &s.sensors {
+        let status = v1::SensorStatus::try_from(h.status)
+            .map(|st| {
+                st.as_str_name()
+                    .trim_start_matches("SENSOR_STATUS_")
+                    .to_lowercase()
+            })
+            .unwrap_or_else(|_| "?".into());
+        let reason = if h.reason.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", h.reason)
+        };
+        println!("    {:<10} {:<13} {status}{reason}", h.sensor_id, h.kind);
+    }
+}
+
+fn print_stats(s: &v1::Stats) {
+    println!(
+        "accepted {}  rejected {}  queue-dropped {}  snapshots {}  uptime {:.1} s",
+        s.accepted_total,
+        s.rejected_total,
+        s.queue_dropped_total,
+        s.snapshots_published,
+        s.uptime_s
+    );
+    println!(
+        "  {:<12} {:<13} {:>9} {:>9} {:>9} {:>8}  rejected by reason",
+        "sensor", "kind", "accepted", "shm", "grpc", "dropped"
+    );
+    for x in &s.sensors {
+        let reasons: Vec<String> = x
+            .rejected
+            .iter()
+            .map(|r| format!("{}={}", r.reason, r.count))
+            .collect();
+        println!(
+            "  {:<12} {:<13} {:>9} {:>9} {:>9} {:>8}  {}",
+            x.sensor_id,
+            x.kind,
+            x.accepted,
+            x.accepted_shm,
+            x.accepted_grpc,
+            x.queue_dropped,
+            reasons.join(" ")
+        );
+    }
+}
+
+fn read_frames(file: &Path) -> Result<Vec<v1::SensorFrame>, Failure> {
+    let name = file.display().to_string();
+    let text = if name == "-" {
+        std::io::read_to_string(std::io::stdin())
+            .map_err(|e| fail(2, format!("cannot read standard input: {e}")))?
+    } else {
+        std::fs::read_to_string(file).map_err(|e| fail(2, format!("cannot read {name}: {e}")))?
+    };
+    let mut frames = Vec::new();
+    let mut errors = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        match json::from_json::<v1::SensorFrame>("pinpoint.v1.SensorFrame", line) {
+            Ok(f) => frames.push(f),
+            Err(e) => errors.push(format!("{name}:{}: {e}", i + 1)),
+        }
+    }
+    if !errors.is_empty() {
+        return Err(fail(
+            2,
+            format!(
+                "{}\nnothing was sent: {} of the lines do not parse",
+                errors.join("\n"),
+                errors.len()
+            ),
+        ));
+    }
+    Ok(frames)
+}
+
+async fn run(cli: Cli) -> Result<(), Failure> {
+    match cli.command {
+        Command::State(a) => {
+            let s = PerceptionClient::connect(&a.server).await?.state().await?;
+            if a.json {
+                print_json("pinpoint.v1.LanderState", &s)?;
+            } else {
+                print_state(&s);
+            }
+        }
+        Command::Stats(a) => {
+            let s = PerceptionClient::connect(&a.server).await?.stats().await?;
+            if a.json {
+                print_json("pinpoint.v1.Stats", &s)?;
+            } else {
+                print_stats(&s);
+            }
+        }
+        Command::Site { server, top_k } => {
+            let sites = PerceptionClient::connect(&server.server)
+                .await?
+                .landing_sites(top_k)
+                .await?;
+            if server.json {
+                print_json("pinpoint.v1.LandingSites", &sites)?;
+            } else {
+                for (rank, s) in sites.sites.iter().enumerate() {
+                    println!(
+                        "#{rank} at {} score {:.3} slope {:.2} deg roughness {:.2} m yaw {:.1} deg egress {:.0} m",
+                        fmt_vec(&s.position_map_m),
+                        s.score,
+                        s.slope_rad.to_degrees(),
+                        s.roughness_m,
+                        s.yaw_rad.to_degrees(),
+                        s.egress_length_m
+                    );
+                }
+            }
+        }
+        Command::Watch {
+            server,
+            rate_hz,
+            count,
+        } => {
+            let mut client = PerceptionClient::connect(&server.server).await?;
+            let mut stream = client.watch_state(rate_hz).await?;
+            let mut n = 0u64;
+            while let Some(state) = stream
+                .message()
+                .await
+                .map_err(|s| Failure::from(pinpoint_client::ClientError::Rpc(s)))?
+            {
+                if server.json {
+                    print_json("pinpoint.v1.LanderState", &state)?;
+                } else {
+                    print_state(&state);
+                }
+                n += 1;
+                if count.is_some_and(|c| n >= c) {
+                    break;
+                }
+            }
+        }
+        Command::Publish {
+            file,
+            via,
+            server,
+            prefix,
+        } => {
+            let frames = read_frames(&file)?;
+            match via {
+                Via::Grpc => {
+                    let summary = GrpcPublisher::connect(&server)
+                        .await?
+                        .publish(frames)
+                        .await?;
+                    println!(
+                        "accepted {} rejected {}",
+                        summary.accepted, summary.rejected
+                    );
+                    for r in &summary.rejections {
+                        println!(
+                            "  frame {} ({}): {}: {}",
+                            r.index, r.sensor_id, r.reason, r.message
+                        );
+                    }
+                    if summary.rejected > 0 {
+                        return Err(fail(
+                            1,
+                            format!("{} frame(s) rejected by pinpointd", summary.rejected),
+                        ));
+                    }
+                }
+                Via::Shm => {
+                    let publisher =
+                        ShmPublisher::new(&prefix).map_err(|e| fail(3, e.to_string()))?;
+                    for (i, f) in frames.iter().enumerate() {
+                        publisher
+                            .publish(f)
+                            .map_err(|e| fail(2, format!("frame {i}: {e}")))?;
+                    }
+                    // pinpointd validates shared-memory frames itself; see `pinpoint stats`.
+                    println!(
+                        "sent {} frame(s) over iceoryx2 (prefix {:?}); pinpointd counts accepted and rejected frames in `pinpoint stats`",
+                        frames.len(),
+                        prefix
+                    );
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let runtime = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("pinpoint: cannot start the async runtime: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    match runtime.block_on(run(cli)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            eprintln!("pinpoint: {}", f.message);
+            ExitCode::from(f.code)
+        }
+    }
+}

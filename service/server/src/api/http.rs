@@ -1,0 +1,237 @@
+//! The HTTP API: health, JSON queries (protobuf canonical JSON, the same shapes as gRPC),
+//! Prometheus `/metrics` and server-sent events.
+
+use std::collections::HashMap;
+use std::convert::Infallible;
+use std::time::Duration;
+
+use axum::Json;
+use axum::Router;
+use axum::extract::{Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use futures::Stream;
+use serde_json::{Value, json};
+
+use pinpoint_proto::convert::outputs;
+use pinpoint_proto::{json as pjson, v1};
+
+use super::{ApiState, HAZARD_LAYERS, HAZARD_UNAVAILABLE, shutdown_started};
+
+/// Most `state` events per second on `/api/v1/events`.
+const EVENTS_MAX_RATE_HZ: f64 = 10.0;
+
+pub fn router(state: ApiState) -> Router {
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/api/v1/state", get(get_state))
+        .route("/api/v1/site", get(get_site))
+        .route("/api/v1/hazard", get(get_hazard))
+        .route("/api/v1/dem", get(get_dem))
+        .route("/api/v1/stats", get(get_stats))
+        .route("/api/v1/events", get(events))
+        .route("/metrics", get(metrics))
+        .fallback(not_found)
+        .with_state(state)
+}
+
+fn error(status: StatusCode, kind: &str, reason: impl Into<String>) -> Response {
+    (
+        status,
+        Json(json!({ "error": kind, "reason": reason.into() })),
+    )
+        .into_response()
+}
+
+fn proto_json<M: prost::Message>(full_name: &str, message: &M) -> Response {
+    match pjson::to_json(full_name, message) {
+        Ok(v) => Json(v).into_response(),
+        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()),
+    }
+}
+
+async fn not_found() -> Response {
+    error(
+        StatusCode::NOT_FOUND,
+        "not_found",
+        "no such endpoint; see /api/v1/state, /api/v1/site, /api/v1/hazard?layer=, /api/v1/dem, /api/v1/stats, /api/v1/events, /metrics, /healthz, /readyz",
+    )
+}
+
+async fn healthz() -> Json<Value> {
+    Json(json!({ "status": "ok" }))
+}
+
+async fn readyz(State(s): State<ApiState>) -> Response {
+    if s.is_ready() {
+        Json(json!({ "ready": true })).into_response()
+    } else {
+        (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(json!({ "ready": false, "reason": "ingest and pipeline are still starting" })),
+        )
+            .into_response()
+    }
+}
+
+async fn get_state(State(s): State<ApiState>) -> Response {
+    let snap = s.snapshot();
+    proto_json(
+        "pinpoint.v1.LanderState",
+        &outputs::lander_state(&snap.state, snap.seq),
+    )
+}
+
+async fn get_stats(State(s): State<ApiState>) -> Response {
+    proto_json("pinpoint.v1.Stats", &s.stats())
+}
+
+async fn get_site(Query(q): Query<HashMap<String, String>>) -> Response {
+    if let Err(r) = parse_u32(&q, "top_k") {
+        return r;
+    }
+    error(
+        StatusCode::SERVICE_UNAVAILABLE,
+        "unavailable",
+        HAZARD_UNAVAILABLE,
+    )
+}
+
+async fn get_hazard(Query(q): Query<HashMap<String, String>>) -> Response {
+    let Some(layer) = q.get("layer") else {
+        return error(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!(
+                "query parameter `layer` is required; one of {}",
+                HAZARD_LAYERS.join(", ")
+            ),
+        );
+    };
+    if !HAZARD_LAYERS.contains(&layer.as_str()) {
+        return error(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!(
+                "unknown layer {layer:?}; one of {}",
+                HAZARD_LAYERS.join(", ")
+            ),
+        );
+    }
+    error(
+        StatusCode::SERVICE_UNAVAILABLE,
+        "unavailable",
+        HAZARD_UNAVAILABLE,
+    )
+}
+
+/// An optional u32 query parameter, or a 400 naming it.
+#[allow(clippy::result_large_err)]
+fn parse_u32(q: &HashMap<String, String>, name: &str) -> Result<Option<u32>, Response> {
+    match q.get(name) {
+        None => Ok(None),
+        Some(v) => v.parse::<u32>().map(Some).map_err(|_| {
+            error(
+                StatusCode::BAD_REQUEST,
+                "bad_request",
+                format!("query parameter `{name}` must be a non-negative integer, got {v:?}"),
+            )
+        }),
+    }
+}
+
+async fn get_dem(State(s): State<ApiState>, Query(q): Query<HashMap<String, String>>) -> Response {
+    let known = ["row", "col", "rows", "cols", "stride"];
+    if let Some(bad) = q.keys().find(|k| !known.contains(&k.as_str())) {
+        return error(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!(
+                "unknown query parameter `{bad}`; known: {}",
+                known.join(", ")
+            ),
+        );
+    }
+    let mut values = [None; 5];
+    for (slot, name) in values.iter_mut().zip(known) {
+        match parse_u32(&q, name) {
+            Ok(v) => *slot = v,
+            Err(r) => return r,
+        }
+    }
+    let [row, col, rows, cols, stride] = values;
+    let snap = s.snapshot();
+    let dem = match &snap.dem {
+        Ok(d) => d.clone(),
+        Err(u) => {
+            return error(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "unavailable",
+                u.reason.clone(),
+            );
+        }
+    };
+    let region = match (row, col, rows, cols) {
+        (None, None, None, None) => None,
+        (r, c, Some(rows), Some(cols)) => Some(v1::GridRegion {
+            row: r.unwrap_or(0),
+            col: c.unwrap_or(0),
+            rows,
+            cols,
+        }),
+        _ => {
+            return error(
+                StatusCode::BAD_REQUEST,
+                "bad_request",
+                "a region needs `rows` and `cols` (and optionally `row`, `col`)",
+            );
+        }
+    };
+    match outputs::dem(&dem, region.as_ref(), stride.unwrap_or(1)) {
+        Ok(d) => proto_json("pinpoint.v1.Dem", &d),
+        Err(e) => error(StatusCode::BAD_REQUEST, "bad_request", e.0),
+    }
+}
+
+async fn metrics(State(s): State<ApiState>) -> Response {
+    let body = super::metrics::render(&s.stats(), &s.snapshot());
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], body).into_response()
+}
+
+/// `state` events (LanderState JSON) on new snapshots, at most 10 a second, and a `stats`
+/// event every second. The stream ends when the service shuts down.
+async fn events(State(s): State<ApiState>) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
+    let min_interval = Duration::from_secs_f64(1.0 / EVENTS_MAX_RATE_HZ);
+    let shutdown = s.shutdown.clone();
+    let stream = futures::stream::unfold(
+        (s, tokio::time::Instant::now(), true),
+        move |(mut s, mut last_stats, first)| async move {
+            if !first {
+                tokio::time::sleep(min_interval).await;
+                let next_stats = last_stats + Duration::from_secs(1);
+                tokio::select! {
+                    changed = s.snapshots.changed() => changed.ok()?,
+                    () = tokio::time::sleep_until(next_stats) => {}
+                }
+            }
+            let event = if first || last_stats.elapsed() < Duration::from_secs(1) {
+                let snap = s.snapshots.borrow_and_update().clone();
+                let state = outputs::lander_state(&snap.state, snap.seq);
+                pjson::to_json("pinpoint.v1.LanderState", &state)
+                    .map(|v| Event::default().event("state").data(v.to_string()))
+            } else {
+                last_stats = tokio::time::Instant::now();
+                pjson::to_json("pinpoint.v1.Stats", &s.stats())
+                    .map(|v| Event::default().event("stats").data(v.to_string()))
+            };
+            let event =
+                event.unwrap_or_else(|e| Event::default().event("error").data(e.to_string()));
+            Some((Ok(event), (s, last_stats, false)))
+        },
+    );
+    let stream = futures::StreamExt::take_until(stream, shutdown_started(shutdown));
+    Sse::new(stream).keep_alive(KeepAlive::default())
+}

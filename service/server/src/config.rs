@@ -1,0 +1,291 @@
+//! The service configuration: TOML (`--config FILE`, unknown keys rejected), defaults equal to
+//! `deploy/config/pinpoint.toml`, flags on top.
+
+use std::net::SocketAddr;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use pinpoint_core::sensor::{SensorId, SensorKind};
+use pinpoint_core::state::SensorSpec;
+use pinpoint_core::terrain::GridGeometry;
+use pinpoint_proto::convert::GateConfig;
+
+/// Everything pinpointd can be told.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub server: ServerConfig,
+    pub ingest: IngestConfig,
+    pub pipeline: PipelineConfig,
+    pub dem: DemConfig,
+    /// The sensors frames are accepted from. Frames from any other id are rejected.
+    pub sensors: Vec<SensorConfig>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerConfig {
+    pub grpc_listen: SocketAddr,
+    pub http_listen: SocketAddr,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IngestConfig {
+    /// Subscribe to the iceoryx2 topics.
+    pub shm_enabled: bool,
+    /// iceoryx2 service names are `<shm_prefix>/pinpoint/v1/<topic>` (no prefix when empty).
+    pub shm_prefix: String,
+    /// Frames held per sensor between ingest and the pipeline; the oldest is dropped (and
+    /// counted) when full.
+    pub queue_capacity: usize,
+    /// Largest frame accepted, bytes (encoded protobuf, or shared-memory payload).
+    pub max_frame_bytes: usize,
+    /// How far a sensor's t_ns may step back before a frame is rejected, ns.
+    pub time_tolerance_ns: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineConfig {
+    /// Most snapshots published per second (queries read the newest).
+    pub snapshot_max_rate_hz: f64,
+}
+
+/// The grid of the rolling DEM, centred on a map point.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DemConfig {
+    pub centre_east_m: f64,
+    pub centre_north_m: f64,
+    pub cell_size_m: f64,
+    pub rows: usize,
+    pub cols: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorConfig {
+    pub id: String,
+    pub kind: SensorKind,
+    /// The sensor is reported stale when its newest frame is older than this (mission time).
+    pub stale_after_s: f64,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            grpc_listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            http_listen: SocketAddr::from(([127, 0, 0, 1], 8080)),
+        }
+    }
+}
+
+impl Default for IngestConfig {
+    fn default() -> Self {
+        IngestConfig {
+            shm_enabled: true,
+            shm_prefix: String::new(),
+            queue_capacity: 256,
+            max_frame_bytes: 16 * 1024 * 1024,
+            time_tolerance_ns: 1_000_000,
+        }
+    }
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        PipelineConfig {
+            snapshot_max_rate_hz: 50.0,
+        }
+    }
+}
+
+impl Default for DemConfig {
+    fn default() -> Self {
+        DemConfig {
+            centre_east_m: 0.0,
+            centre_north_m: 0.0,
+            cell_size_m: 2.0,
+            rows: 512,
+            cols: 512,
+        }
+    }
+}
+
+fn sensor(id: &str, kind: SensorKind, stale_after_s: f64) -> SensorConfig {
+    SensorConfig {
+        id: id.to_owned(),
+        kind,
+        stale_after_s,
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            server: ServerConfig::default(),
+            ingest: IngestConfig::default(),
+            pipeline: PipelineConfig::default(),
+            dem: DemConfig::default(),
+            sensors: vec![
+                sensor("imu0", SensorKind::Imu, 0.1),
+                sensor("doppler0", SensorKind::Doppler, 0.5),
+                sensor("alt0", SensorKind::Altimeter, 0.5),
+                sensor("star0", SensorKind::StarTracker, 1.0),
+                sensor("sun0", SensorKind::SunSensor, 1.0),
+                sensor("nav0", SensorKind::NavFix, 3.0),
+                sensor("lidar0", SensorKind::Lidar, 2.0),
+                sensor("cam0", SensorKind::Camera, 2.0),
+            ],
+        }
+    }
+}
+
+/// A configuration that cannot be used, and why.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("config file {path} is not valid: {detail}")]
+    Parse { path: String, detail: String },
+    #[error("config: {0}")]
+    Invalid(String),
+}
+
+impl Config {
+    /// Reads a TOML file; keys it does not set keep their defaults, unknown keys are errors.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml(&text).map_err(|e| match e {
+            ConfigError::Parse { detail, .. } => ConfigError::Parse {
+                path: path.display().to_string(),
+                detail,
+            },
+            other => other,
+        })
+    }
+
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: "<text>".into(),
+            detail: e.to_string(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot render config: {e}\n"))
+    }
+
+    /// Checks what serde cannot: ids, limits and the grid.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        if self.ingest.queue_capacity == 0 {
+            return bad("ingest.queue_capacity must be at least 1".into());
+        }
+        if self.ingest.max_frame_bytes < 1024 {
+            return bad(format!(
+                "ingest.max_frame_bytes = {} is below the 1024-byte minimum",
+                self.ingest.max_frame_bytes
+            ));
+        }
+        if !(self.pipeline.snapshot_max_rate_hz.is_finite()
+            && self.pipeline.snapshot_max_rate_hz > 0.0)
+        {
+            return bad("pipeline.snapshot_max_rate_hz must be > 0".into());
+        }
+        self.dem_geometry()?;
+        let mut seen = std::collections::BTreeSet::new();
+        for (i, s) in self.sensors.iter().enumerate() {
+            SensorId::new(&s.id)
+                .map_err(|e| ConfigError::Invalid(format!("sensors[{i}].id: {e}")))?;
+            if !seen.insert(s.id.as_str()) {
+                return bad(format!("sensors[{i}].id {:?} appears twice", s.id));
+            }
+            if !(s.stale_after_s.is_finite() && s.stale_after_s > 0.0) {
+                return bad(format!("sensors[{i}].stale_after_s must be > 0"));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn dem_geometry(&self) -> Result<GridGeometry, ConfigError> {
+        let d = &self.dem;
+        GridGeometry::centred(
+            d.centre_east_m,
+            d.centre_north_m,
+            d.cell_size_m,
+            d.rows,
+            d.cols,
+        )
+        .map_err(|e| ConfigError::Invalid(format!("dem: {e}")))
+    }
+
+    fn sensor_ids(&self) -> impl Iterator<Item = (SensorId, &SensorConfig)> {
+        self.sensors
+            .iter()
+            .filter_map(|s| SensorId::new(&s.id).ok().map(|id| (id, s)))
+    }
+
+    pub fn gate_config(&self) -> GateConfig {
+        GateConfig {
+            sensors: self.sensor_ids().map(|(id, s)| (id, s.kind)).collect(),
+            max_frame_bytes: self.ingest.max_frame_bytes,
+            time_tolerance_ns: self.ingest.time_tolerance_ns,
+        }
+    }
+
+    pub fn sensor_specs(&self) -> Vec<SensorSpec> {
+        self.sensor_ids()
+            .map(|(id, s)| SensorSpec {
+                id,
+                kind: s.kind,
+                stale_after_ns: (s.stale_after_s * 1e9) as u64,
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_example_config_is_the_default() {
+        let text = include_str!("../../../deploy/config/pinpoint.toml");
+        let parsed = Config::from_toml(text).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(parsed, Config::default());
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected() {
+        let e = Config::from_toml("[server]\ngrpc_listn = \"127.0.0.1:1\"\n")
+            .err()
+            .unwrap_or_else(|| panic!("accepted"));
+        assert!(e.to_string().contains("grpc_listn"), "{e}");
+    }
+
+    #[test]
+    fn printed_config_parses_back() {
+        let c = Config::default();
+        assert_eq!(
+            Config::from_toml(&c.to_toml()).unwrap_or_else(|e| panic!("{e}")),
+            c
+        );
+    }
+
+    #[test]
+    fn duplicate_sensor_ids_are_rejected() {
+        let text = "[[sensors]]\nid = \"a\"\nkind = \"imu\"\nstale_after_s = 1.0\n[[sensors]]\nid = \"a\"\nkind = \"camera\"\nstale_after_s = 1.0\n";
+        assert!(Config::from_toml(text).is_err());
+    }
+}

@@ -1,0 +1,148 @@
+//! Ingest: frames from iceoryx2 ([`shm`]) and gRPC ([`grpc`]) pass one [`Ingestor`], which
+//! validates them (`pinpoint_proto::convert`), counts them ([`stats`]) and queues them per
+//! sensor ([`queues`]) for the pipeline.
+
+pub mod grpc;
+pub mod queues;
+pub mod shm;
+pub mod stats;
+
+use std::sync::{Mutex, PoisonError};
+use std::time::Instant;
+
+use prost::Message;
+
+use pinpoint_core::frame::Frame;
+use pinpoint_proto::convert::{FrameGate, Rejection, wire};
+use pinpoint_proto::v1;
+
+use crate::config::Config;
+use queues::FrameQueues;
+use stats::{IngestStats, Transport};
+
+/// The single entry point for frames, shared by every transport.
+#[derive(Debug)]
+pub struct Ingestor {
+    gate: Mutex<FrameGate>,
+    stats: Mutex<IngestStats>,
+    queues: FrameQueues,
+}
+
+impl Ingestor {
+    pub fn new(config: &Config) -> Self {
+        Ingestor {
+            gate: Mutex::new(FrameGate::new(config.gate_config())),
+            stats: Mutex::new(IngestStats::new(
+                config.sensors.iter().map(|s| (s.id.as_str(), s.kind)),
+            )),
+            queues: FrameQueues::new(config.ingest.queue_capacity),
+        }
+    }
+
+    pub fn queues(&self) -> &FrameQueues {
+        &self.queues
+    }
+
+    pub fn max_frame_bytes(&self) -> usize {
+        self.gate
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .max_frame_bytes()
+    }
+
+    /// A copy of the counters.
+    pub fn stats(&self) -> IngestStats {
+        self.stats
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+
+    /// A protobuf frame: size check, conversion, gate, queue.
+    pub fn submit_wire(
+        &self,
+        frame: &v1::SensorFrame,
+        transport: Transport,
+    ) -> Result<(), Rejection> {
+        let size_check = self
+            .gate
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .check_size(frame.encoded_len());
+        let converted = size_check
+            .map_err(|error| Rejection {
+                sensor_id: wire::wire_header(frame).map(|h| h.sensor_id.clone()),
+                error,
+            })
+            .and_then(|()| wire::frame_from_wire(frame));
+        self.submit(converted, transport)
+    }
+
+    /// A frame converted by the transport (or its rejection): gate, count, queue.
+    pub fn submit(
+        &self,
+        converted: Result<Frame, Rejection>,
+        transport: Transport,
+    ) -> Result<(), Rejection> {
+        let admitted = converted.and_then(|frame| {
+            self.gate
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .admit(&frame)
+                .map(|()| frame)
+        });
+        match admitted {
+            Ok(frame) => {
+                let id = frame.header.sensor_id.as_str().to_owned();
+                let t_ns = frame.header.t_ns;
+                self.stats
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .count_accepted(&id, t_ns, transport, Instant::now());
+                let dropped = self.queues.push(frame);
+                if dropped > 0 {
+                    self.stats
+                        .lock()
+                        .unwrap_or_else(PoisonError::into_inner)
+                        .count_dropped(&id, dropped);
+                }
+                Ok(())
+            }
+            Err(rejection) => {
+                tracing::debug!(
+                    sensor = rejection.sensor_id.as_deref().unwrap_or("?"),
+                    reason = rejection.error.reason_code(),
+                    "frame rejected: {}",
+                    rejection.error
+                );
+                self.stats
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .count_rejected(
+                        rejection.sensor_id.as_deref(),
+                        rejection.error.reason_code(),
+                    );
+                Err(rejection)
+            }
+        }
+    }
+
+    /// Counts a rejection found before conversion (e.g. an oversized shared-memory sample).
+    pub fn reject(&self, rejection: Rejection) -> Rejection {
+        self.stats
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .count_rejected(
+                rejection.sensor_id.as_deref(),
+                rejection.error.reason_code(),
+            );
+        rejection
+    }
+
+    pub fn check_size(&self, bytes: usize) -> Result<(), pinpoint_proto::convert::FrameError> {
+        self.gate
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .check_size(bytes)
+    }
+}

@@ -1,0 +1,102 @@
+//! Bounded per-sensor frame queues between ingest and the pipeline.
+//!
+//! Drop policy: when a sensor's queue is full the oldest frame of that sensor is dropped (and
+//! counted by the caller), so a burst from one sensor never delays or evicts another's frames.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::{Condvar, Mutex, PoisonError};
+use std::time::Duration;
+
+use pinpoint_core::frame::Frame;
+
+#[derive(Debug)]
+pub struct FrameQueues {
+    capacity: usize,
+    queues: Mutex<BTreeMap<String, VecDeque<Frame>>>,
+    ready: Condvar,
+}
+
+impl FrameQueues {
+    pub fn new(capacity: usize) -> Self {
+        FrameQueues {
+            capacity: capacity.max(1),
+            queues: Mutex::new(BTreeMap::new()),
+            ready: Condvar::new(),
+        }
+    }
+
+    /// Queues a frame; returns how many old frames of its sensor were dropped to make room.
+    pub fn push(&self, frame: Frame) -> u64 {
+        let mut queues = self.queues.lock().unwrap_or_else(PoisonError::into_inner);
+        let q = queues
+            .entry(frame.header.sensor_id.as_str().to_owned())
+            .or_default();
+        let mut dropped = 0;
+        while q.len() >= self.capacity {
+            q.pop_front();
+            dropped += 1;
+        }
+        q.push_back(frame);
+        drop(queues);
+        self.ready.notify_one();
+        dropped
+    }
+
+    /// Waits up to `timeout` for frames, then takes everything queued, merged in time order.
+    pub fn drain(&self, timeout: Duration) -> Vec<Frame> {
+        let queues = self.queues.lock().unwrap_or_else(PoisonError::into_inner);
+        let (mut queues, _) = self
+            .ready
+            .wait_timeout_while(queues, timeout, |q| q.values().all(VecDeque::is_empty))
+            .unwrap_or_else(PoisonError::into_inner);
+        let mut out: Vec<Frame> = queues.values_mut().flat_map(|q| q.drain(..)).collect();
+        drop(queues);
+        // Stable: frames of one sensor keep their arrival order on equal times.
+        out.sort_by_key(|f| f.header.t_ns);
+        out
+    }
+
+    /// Wakes a waiting [`FrameQueues::drain`] (used at shutdown).
+    pub fn wake(&self) {
+        self.ready.notify_all();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+    use pinpoint_core::frame::{FrameHeader, ImuSample, Payload};
+    use pinpoint_core::sensor::SensorId;
+
+    fn frame(id: &str, t_ns: u64) -> Frame {
+        Frame {
+            header: FrameHeader {
+                t_ns,
+                sensor_id: SensorId::new(id).unwrap_or_else(|e| panic!("{e}")),
+                seq: t_ns,
+            },
+            payload: Payload::Imu(ImuSample {
+                angular_rate_body_rad_s: Vector3::zeros(),
+                specific_force_body_m_s2: Vector3::zeros(),
+            }),
+        }
+    }
+
+    #[test]
+    fn full_queue_drops_the_oldest_of_that_sensor_only() {
+        let q = FrameQueues::new(2);
+        assert_eq!(q.push(frame("a", 1)), 0);
+        assert_eq!(q.push(frame("a", 2)), 0);
+        assert_eq!(q.push(frame("b", 0)), 0);
+        assert_eq!(q.push(frame("a", 3)), 1);
+        let out = q.drain(Duration::ZERO);
+        let times: Vec<(String, u64)> = out
+            .iter()
+            .map(|f| (f.header.sensor_id.to_string(), f.header.t_ns))
+            .collect();
+        assert_eq!(times, [("b".into(), 0), ("a".into(), 2), ("a".into(), 3)]);
+        assert!(q.drain(Duration::from_millis(1)).is_empty());
+    }
+}

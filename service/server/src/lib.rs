@@ -1,0 +1,17 @@
+//! pinpoint-service: the `pinpointd` daemon.
+//!
+//! - [`config`]: TOML config and defaults;
+//! - [`ingest`]: iceoryx2 and gRPC ingest, validation, counters, per-sensor queues;
+//! - [`pipeline`]: the stage owners and the snapshot publisher;
+//! - [`snapshot`]: what queries read;
+//! - [`api`]: gRPC `Perception`, HTTP JSON/SSE, Prometheus;
+//! - [`demo`]: built-in simulated acquisition for `--demo`;
+//! - [`server`]: wiring it all together, startup and graceful shutdown.
+
+pub mod api;
+pub mod config;
+pub mod demo;
+pub mod ingest;
+pub mod pipeline;
+pub mod server;
+pub mod snapshot;

@@ -1,0 +1,294 @@
+//! Nadir descent camera: an 8-bit grey image rendered by casting one ray per pixel.
+//!
+//! Geometry: pinhole with `fx = fy = width / (2 tan(fov / 2))`, `cx = width / 2`,
+//! `cy = height / 2`, pixel (row, col) centred at `(u, v) = (col + 0.5, row + 0.5)`, so the ray
+//! of a pixel is `((u - cx) / fx, (v - cy) / fy, 1)` in the camera frame (x right, y down, z
+//! boresight). The camera sits on the body with `extrinsics` (body <- camera; by default a
+//! nadir mount, see [`crate::mounting`], at (0.2, 0, -0.5) m).
+//!
+//! Radiometry: Lambertian regolith lit by the sun, `DN = gain_dn * albedo * max(0, n . s)`,
+//! without cast shadows in this version. Noise: shot noise (Gaussian approximation of Poisson
+//! with `electrons_per_dn` electrons per DN) and read noise, then rounding and clamping to
+//! 0..=255. Pixels that see no terrain within `max_range_m` (sky) are exactly 0.
+
+use nalgebra::{Isometry3, Point3, UnitVector3, Vector3};
+use pinpoint_core::frame::{CameraImage, CameraIntrinsics, Pixels};
+use pinpoint_core::sensor::SensorId;
+use rand_chacha::ChaCha8Rng;
+
+use crate::descent::TruthState;
+use crate::noise::gaussian;
+use crate::raycast::raycast;
+use crate::scene::Scene;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraConfig {
+    pub id: SensorId,
+    pub period_ns: u64,
+    pub width: usize,
+    pub height: usize,
+    /// Horizontal field of view, rad (square pixels: the vertical one follows from the size).
+    pub horizontal_fov_rad: f64,
+    /// body <- camera.
+    pub extrinsics: Isometry3<f64>,
+    /// DN for a surface of albedo 1 lit at normal incidence.
+    pub gain_dn: f64,
+    /// Photo-electrons per DN (sets the shot noise).
+    pub electrons_per_dn: f64,
+    /// Read noise, DN.
+    pub read_noise_dn: f64,
+    /// Farthest surface the camera renders, m.
+    pub max_range_m: f64,
+}
+
+impl CameraConfig {
+    pub fn intrinsics(&self) -> CameraIntrinsics {
+        let f = self.width as f64 / (2.0 * (self.horizontal_fov_rad / 2.0).tan());
+        CameraIntrinsics {
+            fx: f,
+            fy: f,
+            cx: self.width as f64 / 2.0,
+            cy: self.height as f64 / 2.0,
+        }
+    }
+
+    /// The ray through the centre of pixel (row, col), camera frame, scaled to z = 1.
+    pub fn pixel_ray(&self, row: usize, col: usize) -> Vector3<f64> {
+        let k = self.intrinsics();
+        Vector3::new(
+            (col as f64 + 0.5 - k.cx) / k.fx,
+            (row as f64 + 0.5 - k.cy) / k.fy,
+            1.0,
+        )
+    }
+
+    /// Noise-free brightness of every pixel, DN (unclamped), row-major; None for sky.
+    pub fn render(&self, scene: &Scene, truth: &TruthState) -> Vec<Option<f64>> {
+        // map <- camera.
+        let pose =
+            Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * self.extrinsics;
+        let origin = Point3::from(pose.translation.vector);
+        let rotation = pose.rotation.to_rotation_matrix();
+        let sun = scene.sun.direction_map();
+        let mut out = Vec::with_capacity(self.width * self.height);
+        for row in 0..self.height {
+            for col in 0..self.width {
+                let direction = UnitVector3::new_normalize(rotation * self.pixel_ray(row, col));
+                let dn =
+                    raycast(&scene.terrain, &origin, &direction, self.max_range_m).map(|range| {
+                        let hit = origin + direction.into_inner() * range;
+                        let normal = scene.terrain.normal(hit.x, hit.y);
+                        self.gain_dn
+                            * scene.terrain.albedo(hit.x, hit.y)
+                            * normal.dot(&sun).max(0.0)
+                    });
+                out.push(dn);
+            }
+        }
+        out
+    }
+
+    pub fn measure(&self, scene: &Scene, truth: &TruthState, rng: &mut ChaCha8Rng) -> CameraImage {
+        let electrons_per_dn = self.electrons_per_dn.max(1e-9);
+        let pixels: Vec<u8> = self
+            .render(scene, truth)
+            .into_iter()
+            .map(|dn| {
+                // One draw per pixel, sky or not, keeps the stream independent of the view.
+                let z = gaussian(rng, 1.0);
+                match dn {
+                    Some(dn) => {
+                        let sigma =
+                            (dn.max(0.0) / electrons_per_dn + self.read_noise_dn.powi(2)).sqrt();
+                        (dn + sigma * z).round().clamp(0.0, 255.0) as u8
+                    }
+                    None => 0,
+                }
+            })
+            .collect();
+        CameraImage {
+            width: self.width,
+            height: self.height,
+            pixels: Pixels::Gray8(pixels),
+            intrinsics: self.intrinsics(),
+            extrinsics: self.extrinsics,
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::panic, clippy::indexing_slicing)]
+mod tests {
+    use super::*;
+    use crate::crater::Crater;
+    use crate::descent::DemoDescent;
+    use crate::mounting::nadir_mount;
+    use crate::sun::Sun;
+    use crate::terrain::{Terrain, TerrainParams};
+    use rand::SeedableRng;
+
+    fn config() -> CameraConfig {
+        CameraConfig {
+            id: SensorId::new("cam0").unwrap_or_else(|e| panic!("{e}")),
+            period_ns: 500_000_000,
+            width: 256,
+            height: 256,
+            horizontal_fov_rad: 45.0_f64.to_radians(),
+            extrinsics: nadir_mount(Vector3::new(0.2, 0.0, -0.5)),
+            gain_dn: 2500.0,
+            electrons_per_dn: 10.0,
+            read_noise_dn: 1.0,
+            max_range_m: 5000.0,
+        }
+    }
+
+    fn gray(image: &CameraImage) -> &[u8] {
+        match &image.pixels {
+            Pixels::Gray8(p) => p,
+            Pixels::Gray16(_) => panic!("8-bit expected"),
+        }
+    }
+
+    /// Pixel (row, col) that sees map point `p`, by the documented pinhole convention.
+    fn project(cfg: &CameraConfig, truth: &TruthState, p: Point3<f64>) -> (usize, usize) {
+        let pose =
+            Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * cfg.extrinsics;
+        let c = pose.inverse() * p;
+        let k = cfg.intrinsics();
+        let (u, v) = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
+        assert!(
+            c.z > 0.0
+                && (0.0..cfg.width as f64).contains(&u)
+                && (0.0..cfg.height as f64).contains(&v),
+            "{c}"
+        );
+        (v.floor() as usize, u.floor() as usize)
+    }
+
+    #[test]
+    fn intrinsics_follow_the_field_of_view() {
+        let k = config().intrinsics();
+        assert!((k.fx - 256.0 / (2.0 * 22.5_f64.to_radians().tan())).abs() < 1e-9);
+        assert_eq!((k.cx, k.cy), (128.0, 128.0));
+    }
+
+    #[test]
+    fn pixel_rays_go_through_pixel_centres() {
+        let cfg = config();
+        let k = cfg.intrinsics();
+        for (row, col) in [(0, 0), (127, 128), (255, 3), (40, 200)] {
+            let r = cfg.pixel_ray(row, col);
+            let (u, v) = (k.fx * r.x / r.z + k.cx, k.fy * r.y / r.z + k.cy);
+            assert!((u - (col as f64 + 0.5)).abs() < 1e-9 && (v - (row as f64 + 0.5)).abs() < 1e-9);
+        }
+        // The four central pixels straddle the boresight; the corner pixels span the fov.
+        let (a, b) = (cfg.pixel_ray(127, 127), cfg.pixel_ray(128, 128));
+        assert!((a.x + b.x).abs() < 1e-12 && (a.y + b.y).abs() < 1e-12);
+        let edge = cfg.pixel_ray(128, 255);
+        let half_pixel = 22.5_f64.to_radians().tan() / 256.0;
+        assert!((edge.x - (22.5_f64.to_radians().tan() - half_pixel)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn flat_plain_is_uniform_lambert_with_the_noise() {
+        let cfg = config();
+        let scene = Scene {
+            terrain: Terrain::new(
+                1,
+                TerrainParams {
+                    crater_count: 0,
+                    base_amplitude_m: 0.0,
+                    albedo_variation: 0.0,
+                    ..TerrainParams::default()
+                },
+            ),
+            sun: Sun::default(),
+        };
+        let truth = DemoDescent::default().truth(0);
+        let image = cfg.measure(&scene, &truth, &mut ChaCha8Rng::seed_from_u64(2));
+        let px = gray(&image);
+        assert_eq!(px.len(), 256 * 256);
+        let want = 2500.0 * 0.12 * 8.0_f64.to_radians().sin();
+        let mean = px.iter().map(|&p| f64::from(p)).sum::<f64>() / px.len() as f64;
+        let var = px
+            .iter()
+            .map(|&p| (f64::from(p) - mean).powi(2))
+            .sum::<f64>()
+            / px.len() as f64;
+        assert!((mean - want).abs() < 0.1, "{mean} vs {want}");
+        let sigma_want = (want / 10.0 + 1.0 + 1.0 / 12.0).sqrt();
+        assert!(
+            (var.sqrt() / sigma_want - 1.0).abs() < 0.05,
+            "{} vs {sigma_want}",
+            var.sqrt()
+        );
+    }
+
+    #[test]
+    fn crater_wall_facing_the_sun_is_bright_and_the_other_dark() {
+        let cfg = config();
+        let scene = Scene {
+            terrain: Terrain::new(
+                1,
+                TerrainParams {
+                    crater_count: 1,
+                    half_extent_m: 0.0,
+                    crater_diameter_min_m: 60.0,
+                    crater_diameter_max_m: 60.0,
+                    base_amplitude_m: 0.0,
+                    ..TerrainParams::default()
+                },
+            ),
+            sun: Sun::default(),
+        };
+        let c: Crater = scene.terrain.craters()[0];
+        let d = DemoDescent {
+            start_position_map_m: Vector3::new(0.0, 0.0, 200.0),
+            start_velocity_map_m_s: Vector3::zeros(),
+            end_position_map_m: Vector3::new(0.0, 0.0, 200.0),
+            ..DemoDescent::default()
+        };
+        let truth = d.truth(7_000_000_000);
+        let image = cfg.measure(&scene, &truth, &mut ChaCha8Rng::seed_from_u64(3));
+        let px = gray(&image);
+        let sun = scene.sun.direction_map();
+        // Inner walls at 0.7 R toward and away from the sun's azimuth.
+        let toward = Vector3::new(sun.x, sun.y, 0.0).normalize() * (0.7 * c.radius_m());
+        let at = |v: Vector3<f64>| {
+            let p = Point3::new(v.x, v.y, scene.terrain.elevation_m(v.x, v.y));
+            let (row, col) = project(&cfg, &truth, p);
+            f64::from(px[row * cfg.width + col])
+        };
+        let facing_sun = at(-toward); // the far wall looks back toward the sun
+        let facing_away = at(toward);
+        let plain = at(Vector3::new(0.0, 2.2 * c.radius_m(), 0.0));
+        assert!(
+            facing_sun > 3.0 * plain && facing_away < 0.5 * plain,
+            "{facing_sun} {plain} {facing_away}"
+        );
+        let normal = scene.terrain.normal(-toward.x, -toward.y);
+        let want = 2500.0 * scene.terrain.albedo(-toward.x, -toward.y) * normal.dot(&sun);
+        assert!(
+            (facing_sun - want.min(255.0)).abs() < 15.0,
+            "{facing_sun} vs {want}"
+        );
+    }
+
+    #[test]
+    fn sky_is_zero() {
+        let cfg = CameraConfig {
+            max_range_m: 10.0,
+            ..config()
+        };
+        let scene = Scene {
+            terrain: Terrain::new(1, TerrainParams::default()),
+            sun: Sun::default(),
+        };
+        let image = cfg.measure(
+            &scene,
+            &DemoDescent::default().truth(0),
+            &mut ChaCha8Rng::seed_from_u64(4),
+        );
+        assert!(gray(&image).iter().all(|&p| p == 0));
+    }
+}

@@ -1,0 +1,182 @@
+//! The demo's sensor suite: which sensors, their ids, rates and noise.
+
+use nalgebra::{UnitVector3, Vector3};
+use pinpoint_core::sensor::{SensorId, SensorKind};
+
+use super::{
+    AltimeterConfig, CameraConfig, DopplerConfig, ImuConfig, LidarConfig, NavFixConfig,
+    SensorModel, StarTrackerConfig, SunSensorConfig,
+};
+use crate::mounting::nadir_mount;
+
+const MS: u64 = 1_000_000;
+
+/// Every sensor the demo can fly; `None` leaves one out.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemoSensors {
+    pub imu: Option<ImuConfig>,
+    pub doppler: Option<DopplerConfig>,
+    pub altimeter: Option<AltimeterConfig>,
+    pub star_tracker: Option<StarTrackerConfig>,
+    pub sun_sensor: Option<SunSensorConfig>,
+    pub nav_fix: Option<NavFixConfig>,
+    pub lidar: Option<LidarConfig>,
+    pub camera: Option<CameraConfig>,
+}
+
+/// A sensor id from a literal of this file.
+fn demo_id(id: &'static str) -> SensorId {
+    match SensorId::new(id) {
+        Ok(id) => id,
+        // The literals below are valid ids; `default_ids_are_valid` checks each of them.
+        Err(e) => unreachable!("demo sensor id {id:?}: {e}"),
+    }
+}
+
+impl Default for DemoSensors {
+    fn default() -> Self {
+        DemoSensors {
+            imu: Some(ImuConfig {
+                id: demo_id("imu0"),
+                period_ns: 5 * MS,
+                gyro_sigma_rad_s: 1e-4,
+                accel_sigma_m_s2: 2e-3,
+            }),
+            doppler: Some(DopplerConfig {
+                id: demo_id("doppler0"),
+                period_ns: 50 * MS,
+                carrier_hz: 35.75e9,
+                off_nadir_rad: 30.0_f64.to_radians(),
+                beam_azimuths_rad: vec![
+                    45.0_f64.to_radians(),
+                    135.0_f64.to_radians(),
+                    225.0_f64.to_radians(),
+                ],
+                shift_sigma_hz: 5.0,
+                quality: 0.95,
+                max_range_m: 5000.0,
+            }),
+            altimeter: Some(AltimeterConfig {
+                id: demo_id("alt0"),
+                period_ns: 50 * MS,
+                beam_direction_body: UnitVector3::new_normalize(Vector3::new(0.0, 0.0, -1.0)),
+                range_sigma_m: 0.05,
+                max_range_m: 2000.0,
+            }),
+            star_tracker: Some(StarTrackerConfig {
+                id: demo_id("star0"),
+                period_ns: 200 * MS,
+                sigma_rad: 5e-5,
+            }),
+            sun_sensor: Some(SunSensorConfig {
+                id: demo_id("sun0"),
+                period_ns: 200 * MS,
+                sigma_rad: 2e-4,
+            }),
+            nav_fix: Some(NavFixConfig {
+                id: demo_id("nav0"),
+                period_ns: 1000 * MS,
+                sigma_m: Vector3::new(5.0, 5.0, 5.0),
+            }),
+            lidar: Some(LidarConfig {
+                id: demo_id("lidar0"),
+                period_ns: 500 * MS,
+                rows: 64,
+                cols: 64,
+                horizontal_fov_rad: 20.0_f64.to_radians(),
+                vertical_fov_rad: 20.0_f64.to_radians(),
+                extrinsics: nadir_mount(Vector3::new(0.0, 0.0, -0.5)),
+                range_sigma_m: 0.05,
+                max_range_m: 1500.0,
+                dropout_probability: 0.01,
+            }),
+            camera: Some(CameraConfig {
+                id: demo_id("cam0"),
+                period_ns: 500 * MS,
+                width: 256,
+                height: 256,
+                horizontal_fov_rad: 45.0_f64.to_radians(),
+                extrinsics: nadir_mount(Vector3::new(0.2, 0.0, -0.5)),
+                // A level plain of mean albedo (0.12) under the 8 deg sun reads about 42 DN;
+                // walls turned toward the sun reach several times that.
+                gain_dn: 2500.0,
+                electrons_per_dn: 10.0,
+                read_noise_dn: 1.0,
+                max_range_m: 5000.0,
+            }),
+        }
+    }
+}
+
+impl DemoSensors {
+    /// The configured sensors, in a fixed order (IMU, Doppler, altimeter, star tracker, sun
+    /// sensor, navigation fix, LIDAR, camera).
+    pub fn models(&self) -> Vec<SensorModel> {
+        let mut out = Vec::with_capacity(8);
+        out.extend(self.imu.clone().map(SensorModel::Imu));
+        out.extend(self.doppler.clone().map(SensorModel::Doppler));
+        out.extend(self.altimeter.clone().map(SensorModel::Altimeter));
+        out.extend(self.star_tracker.clone().map(SensorModel::StarTracker));
+        out.extend(self.sun_sensor.clone().map(SensorModel::SunSensor));
+        out.extend(self.nav_fix.clone().map(SensorModel::NavFix));
+        out.extend(self.lidar.clone().map(SensorModel::Lidar));
+        out.extend(self.camera.clone().map(SensorModel::Camera));
+        out
+    }
+
+    /// (id, kind, period in ns) of every configured sensor, in [`DemoSensors::models`] order.
+    pub fn sensor_list(&self) -> Vec<(SensorId, SensorKind, u64)> {
+        self.models()
+            .iter()
+            .map(|m| (m.id().clone(), m.kind(), m.period_ns()))
+            .collect()
+    }
+
+    /// The suite without the two imaging sensors (cheap, for tests and quick runs).
+    pub fn without_imaging(self) -> Self {
+        DemoSensors {
+            lidar: None,
+            camera: None,
+            ..self
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_ids_are_valid() {
+        for id in [
+            "imu0", "doppler0", "alt0", "star0", "sun0", "nav0", "lidar0", "cam0",
+        ] {
+            assert!(SensorId::new(id).is_ok(), "{id}");
+        }
+    }
+
+    #[test]
+    fn default_list_has_the_demo_rates() {
+        let list = DemoSensors::default().sensor_list();
+        let want = [
+            ("imu0", SensorKind::Imu, 200),
+            ("doppler0", SensorKind::Doppler, 20),
+            ("alt0", SensorKind::Altimeter, 20),
+            ("star0", SensorKind::StarTracker, 5),
+            ("sun0", SensorKind::SunSensor, 5),
+            ("nav0", SensorKind::NavFix, 1),
+            ("lidar0", SensorKind::Lidar, 2),
+            ("cam0", SensorKind::Camera, 2),
+        ];
+        assert_eq!(list.len(), want.len());
+        for ((id, kind, period), (want_id, want_kind, hz)) in list.iter().zip(want) {
+            assert_eq!(id.as_str(), want_id);
+            assert_eq!(*kind, want_kind);
+            assert_eq!(*period, 1_000_000_000 / hz);
+        }
+        assert_eq!(
+            DemoSensors::default().without_imaging().sensor_list().len(),
+            6
+        );
+    }
+}

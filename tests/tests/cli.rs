@@ -1,0 +1,129 @@
+//! The `pinpoint` CLI against a real pinpointd.
+
+use std::process::Command;
+use std::time::Duration;
+
+use pinpoint_e2e::{Pinpointd, binary, count, eventually, sensor_stats};
+
+const WAIT: Duration = Duration::from_secs(10);
+
+fn pinpoint(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(binary("pinpoint"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+const GOOD: &str = r#"{"imu":{"header":{"tNs":"1000","sensorId":"imu0","seq":"1"},"angularRateRadS":{"x":0.0,"y":0.0,"z":0.01},"specificForceMS2":{"x":0.0,"y":0.0,"z":1.62}}}"#;
+const BAD_VALUE: &str = r#"{"sunSensor":{"header":{"tNs":"1000","sensorId":"sun0","seq":"1"},"sunDirectionBody":{"x":0.0,"y":0.0,"z":2.0}}}"#;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn publish_over_grpc_and_shm_then_query() {
+    let pd = Pinpointd::start("cli", &[]);
+    let dir = std::env::temp_dir().join(format!("pinpoint-e2e-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+
+    // A line that does not parse: named by number, nothing sent.
+    let broken = dir.join("broken.jsonl");
+    std::fs::write(&broken, format!("{GOOD}\n\n{{\"imu\": [}}\n")).unwrap();
+    let (code, _, err) = pinpoint(&[
+        "publish",
+        "--via",
+        "grpc",
+        "--server",
+        &pd.grpc_url(),
+        broken.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("broken.jsonl:3:") && err.contains("nothing was sent"),
+        "{err}"
+    );
+
+    // gRPC: one good frame, one the service rejects with its reason.
+    let file = dir.join("frames.jsonl");
+    std::fs::write(&file, format!("{GOOD}\n{BAD_VALUE}\n")).unwrap();
+    let (code, out, err) = pinpoint(&[
+        "publish",
+        "--via",
+        "grpc",
+        "--server",
+        &pd.grpc_url(),
+        file.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{out}{err}");
+    assert!(
+        out.contains("accepted 1 rejected 1") && out.contains("not_unit"),
+        "{out}"
+    );
+
+    // Shared memory: counted by the service.
+    let shm_file = dir.join("shm.jsonl");
+    std::fs::write(&shm_file, GOOD.replace("\"1000\"", "\"2000\"")).unwrap();
+    let (code, out, err) = pinpoint(&[
+        "publish",
+        "--via",
+        "shm",
+        "--prefix",
+        &pd.prefix,
+        shm_file.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    eventually(WAIT, "shm frame from the CLI counted", || async {
+        let s = pd.stats().await;
+        (count(&sensor_stats(&s, "imu0")["acceptedShm"]) == 1).then_some(())
+    })
+    .await;
+
+    let (code, out, err) = pinpoint(&["stats", "--server", &pd.grpc_url()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("imu0") && out.contains("not_unit=1"), "{out}");
+    let (code, out, _) = pinpoint(&["stats", "--json", "--server", &pd.grpc_url()]);
+    assert_eq!(code, 0);
+    let stats: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(count(&stats["acceptedTotal"]), 2);
+
+    let (code, out, _) = pinpoint(&["state", "--server", &pd.grpc_url()]);
+    assert_eq!(code, 0);
+    assert!(
+        out.contains("angular_rate_body_rad_s") && out.contains("unavailable:"),
+        "{out}"
+    );
+    let (code, _, err) = pinpoint(&["site", "--server", &pd.grpc_url()]);
+    assert_eq!(code, 1);
+    assert!(err.contains("unavailable"), "{err}");
+    // The first state of a watch comes at once; later ones on change.
+    let (code, out, _) = pinpoint(&[
+        "watch",
+        "--count",
+        "1",
+        "--json",
+        "--server",
+        &pd.grpc_url(),
+    ]);
+    assert_eq!(code, 0);
+    assert_eq!(out.lines().count(), 1, "{out}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn unreachable_server_is_a_clear_error() {
+    // Nothing listens on port 1.
+    let (code, _, err) = pinpoint(&["state", "--server", "http://127.0.0.1:1"]);
+    assert_eq!(code, 3, "{err}");
+    assert!(
+        err.contains("cannot reach pinpointd at http://127.0.0.1:1"),
+        "{err}"
+    );
+    let (code, out, _) = pinpoint(&["publish", "--help"]);
+    assert_eq!(code, 0);
+    assert!(
+        out.contains("--via") && out.contains("canonical JSON"),
+        "{out}"
+    );
+}
