@@ -297,7 +297,7 @@ impl ShmPublisher {
                         ));
                     }
                     Some(v1::lidar_frame::Data::Points(p)) => {
-                        if p.xyz_m.len() % 3 != 0 {
+                        if !p.xyz_m.len().is_multiple_of(3) {
                             return Err(ShmPublishError::NotRepresentable(format!(
                                 "lidar.points.xyz_m has {} values, not x, y, z triples",
                                 p.xyz_m.len()
@@ -322,7 +322,7 @@ impl ShmPublisher {
                         )?
                     }
                     Some(v1::lidar_frame::Data::RangeImage(img)) => {
-                        let rays = img.ray_model.clone().unwrap_or_default();
+                        let rays = img.ray_model.unwrap_or_default();
                         let ray_model = match v1::RayModelKind::try_from(rays.kind) {
                             Ok(v1::RayModelKind::Pinhole) => RAY_MODEL_PINHOLE,
                             _ => rays.kind.max(0) as u32,
@@ -344,7 +344,7 @@ impl ShmPublisher {
                 }
             }
             Wire::Camera(f) => {
-                let k = f.intrinsics.clone().unwrap_or(v1::CameraIntrinsics {
+                let k = f.intrinsics.unwrap_or(v1::CameraIntrinsics {
                     fx: f64::NAN,
                     fy: f64::NAN,
                     cx: f64::NAN,

@@ -1,4 +1,10 @@
 //! The `pinpoint` CLI's own checks (the end-to-end ones against pinpointd live in tests/).
+#![allow(
+    clippy::panic,
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing
+)]
 
 use std::process::Command;
 

@@ -5,7 +5,12 @@
 //! `cargo test --workspace` builds them (pinpoint-service and pinpoint-client have integration
 //! tests of their own, which makes cargo build their binaries). `PINPOINTD_BIN` and
 //! `PINPOINT_BIN` override the paths.
-#![allow(clippy::expect_used, clippy::panic, clippy::unwrap_used)]
+#![allow(
+    clippy::expect_used,
+    clippy::panic,
+    clippy::unwrap_used,
+    clippy::indexing_slicing
+)]
 
 use std::io::{BufRead, BufReader, Read};
 use std::net::SocketAddr;

@@ -1,4 +1,10 @@
 //! Malformed frames are rejected with their reason, counted, and the service keeps answering.
+#![allow(
+    clippy::panic,
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing
+)]
 
 use std::time::Duration;
 
@@ -77,10 +83,10 @@ async fn bad_grpc_frames_get_invalid_argument_with_the_reason() {
     assert!(msg.contains("too_large") && msg.contains("4096"), "{msg}");
 
     let mut short = frames::lidar_down(1_000, 4, 4, 50.0);
-    if let Some(v1::sensor_frame::Frame::Lidar(f)) = &mut short.frame {
-        if let Some(v1::lidar_frame::Data::RangeImage(img)) = &mut f.data {
-            img.ranges_m.pop();
-        }
+    if let Some(v1::sensor_frame::Frame::Lidar(f)) = &mut short.frame
+        && let Some(v1::lidar_frame::Data::RangeImage(img)) = &mut f.data
+    {
+        img.ranges_m.pop();
     }
     let msg = invalid_argument(publisher.publish_one(short).await);
     assert!(

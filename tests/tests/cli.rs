@@ -1,4 +1,10 @@
 //! The `pinpoint` CLI against a real pinpointd.
+#![allow(
+    clippy::panic,
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing
+)]
 
 use std::process::Command;
 use std::time::Duration;

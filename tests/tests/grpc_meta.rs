@@ -1,4 +1,10 @@
 //! Health, reflection and graceful shutdown, checked from real gRPC clients.
+#![allow(
+    clippy::panic,
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing
+)]
 
 use std::time::Duration;
 

@@ -1,4 +1,10 @@
 //! Frames over iceoryx2 and gRPC reach the pipeline and show up in gRPC and HTTP answers.
+#![allow(
+    clippy::panic,
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing
+)]
 
 use std::time::Duration;
 

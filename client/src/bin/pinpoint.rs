@@ -158,7 +158,7 @@ fn print_state(s: &v1::LanderState) {
         }
     }
     if let Some(a) = &s.attitude {
-        let q = a.attitude.clone().unwrap_or_default();
+        let q = a.attitude.unwrap_or_default();
         println!(
             "  {:<24} (w {:.5}, x {:.5}, y {:.5}, z {:.5}){}  [{}]",
             "attitude",

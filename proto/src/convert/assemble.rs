@@ -115,7 +115,7 @@ pub type PoseValues = ([f64; 4], [f64; 3]);
 
 pub fn lidar_points(extrinsics: PoseValues, xyz_m: &[f32]) -> Result<Payload, FrameError> {
     let extrinsics = pose("lidar.extrinsics", extrinsics.0, extrinsics.1)?;
-    if xyz_m.len() % 3 != 0 {
+    if !xyz_m.len().is_multiple_of(3) {
         return Err(FrameError::LengthMismatch {
             field: "lidar.points.xyz_m".into(),
             expected: xyz_m.len() / 3 * 3,

@@ -1,4 +1,10 @@
 //! pinpointd's command line: help, config printing and config errors.
+#![allow(
+    clippy::panic,
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::indexing_slicing
+)]
 
 use std::process::Command;
 
