@@ -27,7 +27,10 @@ async fn channel(url: &str) -> Result<Channel, ClientError> {
         let mut detail = e.to_string();
         let mut source = std::error::Error::source(&e);
         while let Some(s) = source {
-            detail = format!("{detail}: {s}");
+            let text = s.to_string();
+            if !detail.contains(&text) {
+                detail = format!("{detail}: {text}");
+            }
             source = s.source();
         }
         ClientError::Connect {

@@ -166,17 +166,17 @@ impl ShmPublisher {
         topic: Topic,
         header: ShmHeader,
         payload: P,
-    ) -> Result<(), ShmError> {
+    ) -> Result<usize, ShmError> {
         let mut sample = publisher
             .loan_uninit()
             .map_err(|e| send_error(&self.prefix, topic, e))?;
         *sample.user_header_mut() = header;
-        sample
+        let reached = sample
             .write_payload(payload)
             .send()
             .map_err(|e| send_error(&self.prefix, topic, e))?;
         self.ring();
-        Ok(())
+        Ok(reached)
     }
 
     fn send_slice<T: Debug + Copy + ZeroCopySend, H: Debug + Default + ZeroCopySend>(
@@ -185,21 +185,21 @@ impl ShmPublisher {
         topic: Topic,
         header: H,
         data: &[T],
-    ) -> Result<(), ShmError> {
+    ) -> Result<usize, ShmError> {
         let mut sample = publisher
             .loan_slice_uninit(data.len())
             .map_err(|e| send_error(&self.prefix, topic, e))?;
         *sample.user_header_mut() = header;
-        sample
+        let reached = sample
             .write_from_slice(data)
             .send()
             .map_err(|e| send_error(&self.prefix, topic, e))?;
         self.ring();
-        Ok(())
+        Ok(reached)
     }
 
     /// Raw IMU payload (for tests and tools).
-    pub fn send_imu(&self, header: ShmHeader, payload: ShmImu) -> Result<(), ShmError> {
+    pub fn send_imu(&self, header: ShmHeader, payload: ShmImu) -> Result<usize, ShmError> {
         self.send_fixed(&self.imu, Topic::Imu, header, payload)
     }
 
@@ -208,7 +208,7 @@ impl ShmPublisher {
         &self,
         header: ShmRangeImageHeader,
         ranges_m: &[f32],
-    ) -> Result<(), ShmError> {
+    ) -> Result<usize, ShmError> {
         self.send_slice(
             &self.lidar_range_image,
             Topic::LidarRangeImage,
@@ -217,12 +217,24 @@ impl ShmPublisher {
         )
     }
 
-    /// Sends one protobuf frame over its topic.
-    pub fn publish(&self, frame: &v1::SensorFrame) -> Result<(), ShmPublishError> {
+    /// Keeps the ports open for `grace` after the last send, waking the subscribers.
+    ///
+    /// A subscriber maps a publisher's memory when it next looks at its topic (pinpointd does
+    /// within 20 ms of a notification). A process that sends and exits at once can vanish before
+    /// that, and its samples with it; short-lived publishers (the CLI, tools) linger first.
+    /// Long-running acquisition processes need not.
+    pub fn linger(&self, grace: std::time::Duration) {
+        self.ring();
+        std::thread::sleep(grace);
+    }
+
+    /// Sends one protobuf frame over its topic. Returns how many subscribers it reached (0: no
+    /// pinpointd listens under this prefix).
+    pub fn publish(&self, frame: &v1::SensorFrame) -> Result<usize, ShmPublishError> {
         let wire = frame.frame.as_ref().ok_or_else(|| {
             ShmPublishError::NotRepresentable("the SensorFrame oneof is empty".into())
         })?;
-        match wire {
+        let reached = match wire {
             Wire::Imu(f) => self.send_fixed(
                 &self.imu,
                 Topic::Imu,
@@ -365,7 +377,7 @@ impl ShmPublisher {
                     &f.pixels,
                 )?
             }
-        }
-        Ok(())
+        };
+        Ok(reached)
     }
 }

@@ -295,7 +295,10 @@ pub enum ShmError {
 }
 
 /// A node for Pinpoint ports. Signal handling is left to the application (tokio in pinpointd).
+/// iceoryx2's own log is kept to errors unless `IOX2_LOG_LEVEL` says otherwise (its warnings
+/// are multi-kilobyte dumps of internal state).
 pub fn node() -> Result<Node<ipc::Service>, ShmError> {
+    set_log_level_from_env_or(LogLevel::Error);
     NodeBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()

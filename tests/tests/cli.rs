@@ -126,6 +126,22 @@ fn unreachable_server_is_a_clear_error() {
         err.contains("cannot reach pinpointd at http://127.0.0.1:1"),
         "{err}"
     );
+    // Shared memory with no pinpointd under the prefix: said so, not silently lost.
+    let file =
+        std::env::temp_dir().join(format!("pinpoint-e2e-nobody-{}.jsonl", std::process::id()));
+    std::fs::write(&file, GOOD).unwrap();
+    let prefix = pinpoint_e2e::unique_prefix("nobody");
+    let (code, _, err) = pinpoint(&[
+        "publish",
+        "--via",
+        "shm",
+        "--prefix",
+        &prefix,
+        file.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("reached no subscriber"), "{err}");
+    let _ = std::fs::remove_file(file);
     let (code, out, _) = pinpoint(&["publish", "--help"]);
     assert_eq!(code, 0);
     assert!(

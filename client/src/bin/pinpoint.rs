@@ -85,6 +85,9 @@ enum Command {
     },
 }
 
+/// How long `publish --via shm` keeps its ports open after the last frame.
+const SHM_LINGER: std::time::Duration = std::time::Duration::from_millis(100);
+
 /// A failure with its exit status.
 struct Failure {
     code: u8,
@@ -121,11 +124,20 @@ fn fmt_vec(v: &Option<v1::Vector3>) -> String {
     })
 }
 
+/// A number with three decimals, or in scientific notation when that would show only zeros.
+fn num(x: f64) -> String {
+    if x != 0.0 && x.abs() < 0.01 {
+        format!("{x:.2e}")
+    } else {
+        format!("{x:.3}")
+    }
+}
+
 fn sigma_of(cov: &[f64]) -> String {
     if cov.len() == 9 {
         let s: Vec<String> = [0, 4, 8]
             .iter()
-            .map(|&i| format!("{:.3}", cov.get(i).copied().unwrap_or(f64::NAN).sqrt()))
+            .map(|&i| num(cov.get(i).copied().unwrap_or(f64::NAN).sqrt()))
             .collect();
         format!(" ± ({})", s.join(", "))
     } else {
@@ -370,16 +382,30 @@ async fn run(cli: Cli) -> Result<(), Failure> {
                 Via::Shm => {
                     let publisher =
                         ShmPublisher::new(&prefix).map_err(|e| fail(3, e.to_string()))?;
+                    let mut unheard = 0usize;
                     for (i, f) in frames.iter().enumerate() {
-                        publisher
+                        let reached = publisher
                             .publish(f)
                             .map_err(|e| fail(2, format!("frame {i}: {e}")))?;
+                        if reached == 0 {
+                            unheard += 1;
+                        }
+                    }
+                    // Stay until pinpointd has mapped this process's samples.
+                    publisher.linger(SHM_LINGER);
+                    if unheard > 0 {
+                        return Err(fail(
+                            3,
+                            format!(
+                                "{unheard} of {} frame(s) reached no subscriber: is pinpointd running with ingest.shm_prefix = {prefix:?}?",
+                                frames.len()
+                            ),
+                        ));
                     }
                     // pinpointd validates shared-memory frames itself; see `pinpoint stats`.
                     println!(
-                        "sent {} frame(s) over iceoryx2 (prefix {:?}); pinpointd counts accepted and rejected frames in `pinpoint stats`",
-                        frames.len(),
-                        prefix
+                        "sent {} frame(s) over iceoryx2 (prefix {prefix:?}); pinpointd counts accepted and rejected frames in `pinpoint stats`",
+                        frames.len()
                     );
                 }
             }

@@ -71,7 +71,7 @@ fn run(mut sim: DemoSim, prefix: &str, stop: &AtomicBool) {
         let t_ns = start.elapsed().as_nanos().min(u128::from(u64::MAX)) as u64;
         for frame in sim.frames_until(t_ns) {
             match publisher.publish(&frame_to_wire(&frame)) {
-                Ok(()) => sent += 1,
+                Ok(_) => sent += 1,
                 Err(e) => tracing::warn!("demo frame not sent: {e}"),
             }
         }
