@@ -22,6 +22,7 @@ pub mod descent;
 pub mod mounting;
 pub mod noise;
 pub mod raycast;
+pub mod reflectance;
 pub mod scene;
 pub mod sensors;
 pub mod sun;

@@ -1,4 +1,4 @@
-//! Nadir descent camera: an 8-bit grey image rendered by casting one ray per pixel.
+//! Nadir descent camera: an 8- or 12-bit grey image rendered by casting one ray per pixel.
 //!
 //! Geometry: pinhole with `fx = fy = width / (2 tan(fov / 2))`, `cx = width / 2`,
 //! `cy = height / 2`, pixel (row, col) centred at `(u, v) = (col + 0.5, row + 0.5)`, so the ray
@@ -6,10 +6,14 @@
 //! boresight). The camera sits on the body with `extrinsics` (body <- camera; by default a
 //! nadir mount, see [`crate::mounting`], at (0.2, 0, -0.5) m).
 //!
-//! Radiometry: Lambertian regolith lit by the sun, `DN = gain_dn * albedo * max(0, n . s)`,
-//! without cast shadows in this version. Noise: shot noise (Gaussian approximation of Poisson
-//! with `electrons_per_dn` electrons per DN) and read noise, then rounding and clamping to
-//! 0..=255. Pixels that see no terrain within `max_range_m` (sky) are exactly 0.
+//! Radiometry: regolith lit by the sun, `DN = gain_dn * albedo * R(n, s, v)` with the
+//! reflectance law `R` of [`crate::reflectance`] (lunar-Lambert by default, Lambert on request),
+//! and cast shadows: a point whose ray toward the sun meets the terrain is dark. `gain_dn` is on
+//! the 8-bit scale; a 12-bit camera multiplies it by 16. Noise: shot noise (Gaussian
+//! approximation of Poisson with `electrons_per_dn` electrons per DN) and read noise, then
+//! rounding and clamping to the bit depth. Pixels that see no terrain within `max_range_m`
+//! (sky) are exactly 0. Rows are rendered in parallel (pure geometry); the noise is drawn in one
+//! serial pass, so frames are identical whatever the thread count.
 
 use nalgebra::{Isometry3, Point3, UnitVector3, Vector3};
 use pinpoint_core::frame::{CameraImage, CameraIntrinsics, Pixels};
@@ -18,8 +22,14 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::descent::TruthState;
 use crate::noise::gaussian;
-use crate::raycast::raycast;
+use crate::raycast::{RaycastParams, raycast, raycast_with};
+use crate::reflectance::Reflectance;
 use crate::scene::Scene;
+
+/// How far a shadow ray looks toward the sun, m.
+const SHADOW_MAX_RANGE_M: f64 = 3000.0;
+/// Shadow rays start this far above the surface along the normal, m (no self-shadowing).
+const SHADOW_RAY_OFFSET_M: f64 = 0.05;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraConfig {
@@ -39,6 +49,11 @@ pub struct CameraConfig {
     pub read_noise_dn: f64,
     /// Farthest surface the camera renders, m.
     pub max_range_m: f64,
+    pub reflectance: Reflectance,
+    /// Darken points the terrain hides from the sun.
+    pub cast_shadows: bool,
+    /// 8 or 12 (12-bit pixels travel as 16-bit words holding 0..=4095).
+    pub bit_depth: u32,
 }
 
 impl CameraConfig {
@@ -62,54 +77,103 @@ impl CameraConfig {
         )
     }
 
+    /// Largest pixel value of the bit depth.
+    pub fn max_dn(&self) -> f64 {
+        if self.bit_depth == 12 { 4095.0 } else { 255.0 }
+    }
+
+    /// Noise-free brightness of one surface point seen from `viewer`, DN, or 0 in shadow.
+    fn shade(&self, scene: &Scene, hit: &Point3<f64>, viewer: &Point3<f64>) -> f64 {
+        let sun = scene.sun.direction_map();
+        let normal = scene.terrain.normal(hit.x, hit.y);
+        let to_viewer = (viewer - hit).normalize();
+        let r = self
+            .reflectance
+            .relative_radiance(&normal, &sun.into_inner(), &to_viewer);
+        if r <= 0.0 {
+            return 0.0;
+        }
+        if self.cast_shadows {
+            let start = hit + normal * SHADOW_RAY_OFFSET_M;
+            let params = RaycastParams {
+                min_step_m: 0.25,
+                ..RaycastParams::default()
+            };
+            if raycast_with(&scene.terrain, &start, &sun, SHADOW_MAX_RANGE_M, &params).is_some() {
+                return 0.0;
+            }
+        }
+        let scale = if self.bit_depth == 12 { 16.0 } else { 1.0 };
+        self.gain_dn * scale * scene.terrain.albedo(hit.x, hit.y) * r
+    }
+
+    /// Renders rows `rows` into `out` (one entry per pixel of those rows).
+    fn render_rows(
+        &self,
+        scene: &Scene,
+        pose: &Isometry3<f64>,
+        rows: std::ops::Range<usize>,
+        out: &mut [Option<f64>],
+    ) {
+        let origin = Point3::from(pose.translation.vector);
+        let rotation = pose.rotation.to_rotation_matrix();
+        let pixels = rows.flat_map(|row| (0..self.width).map(move |col| (row, col)));
+        for ((row, col), slot) in pixels.zip(out.iter_mut()) {
+            let direction = UnitVector3::new_normalize(rotation * self.pixel_ray(row, col));
+            *slot = raycast(&scene.terrain, &origin, &direction, self.max_range_m).map(|range| {
+                self.shade(scene, &(origin + direction.into_inner() * range), &origin)
+            });
+        }
+    }
+
     /// Noise-free brightness of every pixel, DN (unclamped), row-major; None for sky.
     pub fn render(&self, scene: &Scene, truth: &TruthState) -> Vec<Option<f64>> {
         // map <- camera.
         let pose =
             Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * self.extrinsics;
-        let origin = Point3::from(pose.translation.vector);
-        let rotation = pose.rotation.to_rotation_matrix();
-        let sun = scene.sun.direction_map();
-        let mut out = Vec::with_capacity(self.width * self.height);
-        for row in 0..self.height {
-            for col in 0..self.width {
-                let direction = UnitVector3::new_normalize(rotation * self.pixel_ray(row, col));
-                let dn =
-                    raycast(&scene.terrain, &origin, &direction, self.max_range_m).map(|range| {
-                        let hit = origin + direction.into_inner() * range;
-                        let normal = scene.terrain.normal(hit.x, hit.y);
-                        self.gain_dn
-                            * scene.terrain.albedo(hit.x, hit.y)
-                            * normal.dot(&sun).max(0.0)
-                    });
-                out.push(dn);
+        let mut out = vec![None; self.width * self.height];
+        let threads = std::thread::available_parallelism()
+            .map_or(1, usize::from)
+            .clamp(1, 16);
+        let rows_per_chunk = self.height.div_ceil(threads).max(1);
+        std::thread::scope(|s| {
+            for (i, chunk) in out
+                .chunks_mut(rows_per_chunk * self.width.max(1))
+                .enumerate()
+            {
+                let first = i * rows_per_chunk;
+                let rows = first..(first + rows_per_chunk).min(self.height);
+                let pose = &pose;
+                s.spawn(move || self.render_rows(scene, pose, rows, chunk));
             }
-        }
+        });
         out
     }
 
     pub fn measure(&self, scene: &Scene, truth: &TruthState, rng: &mut ChaCha8Rng) -> CameraImage {
         let electrons_per_dn = self.electrons_per_dn.max(1e-9);
-        let pixels: Vec<u8> = self
-            .render(scene, truth)
-            .into_iter()
-            .map(|dn| {
-                // One draw per pixel, sky or not, keeps the stream independent of the view.
-                let z = gaussian(rng, 1.0);
-                match dn {
-                    Some(dn) => {
-                        let sigma =
-                            (dn.max(0.0) / electrons_per_dn + self.read_noise_dn.powi(2)).sqrt();
-                        (dn + sigma * z).round().clamp(0.0, 255.0) as u8
-                    }
-                    None => 0,
+        let max_dn = self.max_dn();
+        let values = self.render(scene, truth).into_iter().map(|dn| {
+            // One draw per pixel, sky or not, keeps the stream independent of the view.
+            let z = gaussian(rng, 1.0);
+            match dn {
+                Some(dn) => {
+                    let sigma =
+                        (dn.max(0.0) / electrons_per_dn + self.read_noise_dn.powi(2)).sqrt();
+                    (dn + sigma * z).round().clamp(0.0, max_dn)
                 }
-            })
-            .collect();
+                None => 0.0,
+            }
+        });
+        let pixels = if self.bit_depth == 12 {
+            Pixels::Gray16(values.map(|v| v as u16).collect())
+        } else {
+            Pixels::Gray8(values.map(|v| v as u8).collect())
+        };
         CameraImage {
             width: self.width,
             height: self.height,
-            pixels: Pixels::Gray8(pixels),
+            pixels,
             intrinsics: self.intrinsics(),
             extrinsics: self.extrinsics,
         }
@@ -139,6 +203,9 @@ mod tests {
             electrons_per_dn: 10.0,
             read_noise_dn: 1.0,
             max_range_m: 5000.0,
+            reflectance: Reflectance::Lambert,
+            cast_shadows: false,
+            bit_depth: 8,
         }
     }
 
@@ -290,5 +357,110 @@ mod tests {
             &mut ChaCha8Rng::seed_from_u64(4),
         );
         assert!(gray(&image).iter().all(|&p| p == 0));
+    }
+
+    /// One 60 m crater under the 8 deg sun, seen from 200 m straight above.
+    fn crater_scene() -> (Scene, TruthState) {
+        let scene = Scene {
+            terrain: Terrain::new(
+                1,
+                TerrainParams {
+                    crater_count: 1,
+                    half_extent_m: 0.0,
+                    crater_diameter_min_m: 60.0,
+                    crater_diameter_max_m: 60.0,
+                    base_amplitude_m: 0.0,
+                    albedo_variation: 0.0,
+                    ..TerrainParams::default()
+                },
+            ),
+            sun: Sun::default(),
+        };
+        let d = DemoDescent {
+            start_position_map_m: Vector3::new(0.0, 0.0, 200.0),
+            start_velocity_map_m_s: Vector3::zeros(),
+            end_position_map_m: Vector3::new(0.0, 0.0, 200.0),
+            ..DemoDescent::default()
+        };
+        (scene, d.truth(7_000_000_000))
+    }
+
+    #[test]
+    fn the_low_sun_casts_the_rim_shadow_over_the_crater_floor() {
+        let (scene, truth) = crater_scene();
+        let c: Crater = scene.terrain.craters()[0];
+        let centre = Point3::new(
+            c.centre_east_m,
+            c.centre_north_m,
+            scene.terrain.elevation_m(c.centre_east_m, c.centre_north_m),
+        );
+        let lit = config();
+        let shadowed = CameraConfig {
+            cast_shadows: true,
+            ..config()
+        };
+        let (row, col) = project(&lit, &truth, centre);
+        let at = |cfg: &CameraConfig| {
+            f64::from(
+                gray(&cfg.measure(&scene, &truth, &mut ChaCha8Rng::seed_from_u64(5)))
+                    [row * cfg.width + col],
+            )
+        };
+        // The floor faces up: lit it reads gain * albedo * sin(8 deg) ~ 42 DN; in the rim's
+        // shadow only the read noise is left.
+        let (bright, dark) = (at(&lit), at(&shadowed));
+        assert!(bright > 30.0 && dark < 5.0, "lit {bright}, shadowed {dark}");
+        // The plain far outside the crater is lit either way.
+        let far = Point3::new(c.centre_east_m, c.centre_north_m + 2.5 * c.radius_m(), 0.0);
+        let far = Point3::new(far.x, far.y, scene.terrain.elevation_m(far.x, far.y));
+        let (r2, c2) = project(&lit, &truth, far);
+        let px =
+            gray(&shadowed.measure(&scene, &truth, &mut ChaCha8Rng::seed_from_u64(5))).to_vec();
+        assert!(f64::from(px[r2 * lit.width + c2]) > 30.0);
+    }
+
+    #[test]
+    fn twelve_bit_frames_carry_sixteen_times_the_levels() {
+        let (scene, truth) = crater_scene();
+        let cfg8 = config();
+        let cfg12 = CameraConfig {
+            bit_depth: 12,
+            read_noise_dn: 0.0,
+            electrons_per_dn: 1e9,
+            ..config()
+        };
+        let img = cfg12.measure(&scene, &truth, &mut ChaCha8Rng::seed_from_u64(6));
+        let Pixels::Gray16(px12) = &img.pixels else {
+            panic!("12-bit frames are Gray16")
+        };
+        assert!(px12.iter().all(|&p| p <= 4095));
+        let ideal8 = cfg8.render(&scene, &truth);
+        let (mut n, mut worst) = (0, 0.0_f64);
+        for (p, dn) in px12.iter().zip(&ideal8) {
+            if let Some(dn) = dn
+                && *dn > 5.0
+                && *dn < 200.0
+            {
+                worst = worst.max((f64::from(*p) / 16.0 - dn).abs());
+                n += 1;
+            }
+        }
+        assert!(n > 1000 && worst < 0.05, "{n} pixels, worst {worst}");
+    }
+
+    #[test]
+    fn rendering_does_not_depend_on_the_thread_split() {
+        let (scene, truth) = crater_scene();
+        let cfg = CameraConfig {
+            cast_shadows: true,
+            reflectance: Reflectance::LunarLambert,
+            ..config()
+        };
+        let whole = cfg.render(&scene, &truth);
+        let pose =
+            Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * cfg.extrinsics;
+        let mut rows = vec![None; cfg.width * 7];
+        cfg.render_rows(&scene, &pose, 100..107, &mut rows);
+        assert_eq!(&whole[100 * cfg.width..107 * cfg.width], &rows[..]);
     }
 }

@@ -8,6 +8,7 @@ use super::{
     SensorModel, StarTrackerConfig, SunSensorConfig,
 };
 use crate::mounting::nadir_mount;
+use crate::reflectance::Reflectance;
 
 const MS: u64 = 1_000_000;
 
@@ -103,6 +104,9 @@ impl Default for DemoSensors {
                 electrons_per_dn: 10.0,
                 read_noise_dn: 1.0,
                 max_range_m: 5000.0,
+                reflectance: Reflectance::LunarLambert,
+                cast_shadows: true,
+                bit_depth: 8,
             }),
         }
     }
