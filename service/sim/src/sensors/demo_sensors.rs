@@ -3,6 +3,7 @@
 use nalgebra::{UnitVector3, Vector3};
 use pinpoint_core::sensor::{SensorId, SensorKind};
 
+use super::ImuBias;
 use super::{
     AltimeterConfig, CameraConfig, DopplerConfig, ImuConfig, LidarConfig, NavFixConfig,
     SensorModel, StarTrackerConfig, SunSensorConfig,
@@ -42,6 +43,14 @@ impl Default for DemoSensors {
                 period_ns: 5 * MS,
                 gyro_sigma_rad_s: 1e-4,
                 accel_sigma_m_s2: 2e-3,
+                // A tactical-grade unit: ~2 deg/h turn-on, ~1 deg/h instability; ~50 ug and
+                // ~10 ug for the accelerometer.
+                gyro_turn_on_bias_rad_s: 1e-5,
+                gyro_bias_instability_rad_s: 5e-6,
+                gyro_bias_tau_s: 300.0,
+                accel_turn_on_bias_m_s2: 5e-4,
+                accel_bias_instability_m_s2: 1e-4,
+                accel_bias_tau_s: 300.0,
             }),
             doppler: Some(DopplerConfig {
                 id: demo_id("doppler0"),
@@ -68,6 +77,14 @@ impl Default for DemoSensors {
                 id: demo_id("star0"),
                 period_ns: 200 * MS,
                 sigma_rad: 5e-5,
+                // Looking up and 30 deg off the body z axis toward +y (port).
+                boresight_body: UnitVector3::new_normalize(Vector3::new(0.0, 0.5, 0.866)),
+                sun_exclusion_rad: 35.0_f64.to_radians(),
+                // A polar site: the Earth low over the northern horizon.
+                earth_direction_map: Some(UnitVector3::new_normalize(Vector3::new(
+                    0.0, 0.996, 0.087,
+                ))),
+                earth_exclusion_rad: 20.0_f64.to_radians(),
             }),
             sun_sensor: Some(SunSensorConfig {
                 id: demo_id("sun0"),
@@ -117,7 +134,11 @@ impl DemoSensors {
     /// sensor, navigation fix, LIDAR, camera).
     pub fn models(&self) -> Vec<SensorModel> {
         let mut out = Vec::with_capacity(8);
-        out.extend(self.imu.clone().map(SensorModel::Imu));
+        out.extend(
+            self.imu
+                .clone()
+                .map(|c| SensorModel::Imu(c, ImuBias::default())),
+        );
         out.extend(self.doppler.clone().map(SensorModel::Doppler));
         out.extend(self.altimeter.clone().map(SensorModel::Altimeter));
         out.extend(self.star_tracker.clone().map(SensorModel::StarTracker));

@@ -19,7 +19,7 @@ pub use altimeter::AltimeterConfig;
 pub use camera::CameraConfig;
 pub use demo_sensors::DemoSensors;
 pub use doppler::{DopplerConfig, along_beam_velocity_m_s, two_way_shift_hz};
-pub use imu::ImuConfig;
+pub use imu::{ImuBias, ImuConfig};
 pub use lidar::LidarConfig;
 pub use model::SensorModel;
 pub use nav_fix::NavFixConfig;

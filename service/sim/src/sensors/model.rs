@@ -4,6 +4,7 @@ use pinpoint_core::frame::Payload;
 use pinpoint_core::sensor::{SensorId, SensorKind};
 use rand_chacha::ChaCha8Rng;
 
+use super::imu::ImuBias;
 use super::{
     AltimeterConfig, CameraConfig, DopplerConfig, ImuConfig, LidarConfig, NavFixConfig,
     StarTrackerConfig, SunSensorConfig,
@@ -13,7 +14,8 @@ use crate::scene::Scene;
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum SensorModel {
-    Imu(ImuConfig),
+    /// The IMU carries its biases from sample to sample.
+    Imu(ImuConfig, ImuBias),
     Doppler(DopplerConfig),
     Altimeter(AltimeterConfig),
     StarTracker(StarTrackerConfig),
@@ -26,7 +28,7 @@ pub enum SensorModel {
 impl SensorModel {
     pub fn id(&self) -> &SensorId {
         match self {
-            SensorModel::Imu(c) => &c.id,
+            SensorModel::Imu(c, _) => &c.id,
             SensorModel::Doppler(c) => &c.id,
             SensorModel::Altimeter(c) => &c.id,
             SensorModel::StarTracker(c) => &c.id,
@@ -39,7 +41,7 @@ impl SensorModel {
 
     pub fn kind(&self) -> SensorKind {
         match self {
-            SensorModel::Imu(_) => SensorKind::Imu,
+            SensorModel::Imu(..) => SensorKind::Imu,
             SensorModel::Doppler(_) => SensorKind::Doppler,
             SensorModel::Altimeter(_) => SensorKind::Altimeter,
             SensorModel::StarTracker(_) => SensorKind::StarTracker,
@@ -53,7 +55,7 @@ impl SensorModel {
     /// Time between measurements, ns; 0 means the sensor never measures.
     pub fn period_ns(&self) -> u64 {
         match self {
-            SensorModel::Imu(c) => c.period_ns,
+            SensorModel::Imu(c, _) => c.period_ns,
             SensorModel::Doppler(c) => c.period_ns,
             SensorModel::Altimeter(c) => c.period_ns,
             SensorModel::StarTracker(c) => c.period_ns,
@@ -66,16 +68,16 @@ impl SensorModel {
 
     /// The measurement at `truth`, or None when the sensor has nothing to report then.
     pub fn measure(
-        &self,
+        &mut self,
         scene: &Scene,
         truth: &TruthState,
         rng: &mut ChaCha8Rng,
     ) -> Option<Payload> {
         Some(match self {
-            SensorModel::Imu(c) => Payload::Imu(c.measure(truth, rng)),
+            SensorModel::Imu(c, bias) => Payload::Imu(c.measure(truth, bias, rng)),
             SensorModel::Doppler(c) => Payload::Doppler(c.measure(scene, truth, rng)?),
             SensorModel::Altimeter(c) => Payload::Altimeter(c.measure(scene, truth, rng)?),
-            SensorModel::StarTracker(c) => Payload::StarTracker(c.measure(truth, rng)),
+            SensorModel::StarTracker(c) => Payload::StarTracker(c.measure(scene, truth, rng)?),
             SensorModel::SunSensor(c) => Payload::SunSensor(c.measure(scene, truth, rng)),
             SensorModel::NavFix(c) => Payload::NavFix(c.measure(truth, rng)),
             SensorModel::Lidar(c) => Payload::Lidar(c.measure(scene, truth, rng)),
