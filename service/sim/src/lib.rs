@@ -19,6 +19,7 @@
 pub mod crater;
 pub mod demo_sim;
 pub mod descent;
+pub mod io;
 pub mod mounting;
 pub mod noise;
 pub mod raycast;
