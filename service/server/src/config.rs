@@ -137,6 +137,8 @@ impl Default for Config {
                 sensor("sun0", SensorKind::SunSensor, 1.0),
                 sensor("nav0", SensorKind::NavFix, 3.0),
                 sensor("lidar0", SensorKind::Lidar, 2.0),
+                sensor("stripe0", SensorKind::Lidar, 0.5),
+                sensor("stripe1", SensorKind::Lidar, 0.5),
                 sensor("cam0", SensorKind::Camera, 2.0),
             ],
         }

@@ -302,7 +302,14 @@ mod tests {
                                 .all(|r| r.is_finite() && (0.0..=1500.0).contains(r))
                         );
                     }
-                    LidarData::Points(_) => panic!("the demo LIDAR gives range images"),
+                    LidarData::Points(points) => {
+                        // The scanning stripes: finite points within range.
+                        assert!(!points.is_empty());
+                        assert!(points.iter().all(|p| {
+                            let r = p.coords.norm();
+                            r.is_finite() && r <= 1500.0
+                        }));
+                    }
                 }
             }
             Payload::Camera(c) => {
@@ -317,7 +324,7 @@ mod tests {
         // The whole suite for one second...
         let mut sim = DemoSim::new(DemoConfig::default());
         let frames = sim.frames_until(S);
-        assert_eq!(counts(&frames).len(), 8);
+        assert_eq!(counts(&frames).len(), 10);
         frames.iter().for_each(check_frame);
         // ...and the cheap sensors through the descent and into the hover.
         let mut sim = DemoSim::new(DemoConfig {

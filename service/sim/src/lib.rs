@@ -19,16 +19,19 @@
 pub mod crater;
 pub mod demo_sim;
 pub mod descent;
+pub mod fractal;
 pub mod io;
 pub mod mounting;
 pub mod noise;
 pub mod raycast;
 pub mod reflectance;
+pub mod rocks;
 pub mod scene;
 pub mod sensors;
 pub mod sun;
 pub mod terrain;
 mod trig;
+pub mod truth;
 
 pub use demo_sim::{DemoConfig, DemoSim};
 pub use descent::{DemoDescent, LUNAR_GRAVITY_M_S2, TruthState, gravity_map_m_s2};

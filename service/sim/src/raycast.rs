@@ -8,7 +8,14 @@
 //! reaches it in one step and grazing rays slow down. The first step that ends at or under the
 //! surface is refined by bracketed false position (Illinois variant) until the crossing is
 //! known to `tolerance_m` along the ray. Features thinner than `min_step_m` along the ray, or
-//! steeper than `max_slope`, can be missed; the terrain of this crate has none worth a miss.
+//! steeper than `max_slope`, can be missed; the ground of this crate has none worth a miss.
+//!
+//! Rocks are small and steep (flanks up to [`Terrain::rock_max_slope`], 2 for `H = D / 2`), so
+//! the march treats them as a layer of known thickness ([`Terrain::rock_max_height_m`]) on the
+//! ground: a step is the longer of two safe ones, the distance to the top of the rock layer at
+//! the ground's slope (`max_slope`) and the distance to the surface at the combined slope
+//! (`max_slope + rock_max_slope`); within one `min_step_m` of the layer the smallest step drops
+//! to a quarter of the smallest rock's diameter, so no rock is stepped over.
 
 use nalgebra::{Point3, UnitVector3};
 
@@ -62,7 +69,14 @@ pub fn raycast_with(
 ) -> Option<f64> {
     let (ox, oy, oz) = (origin_map_m.x, origin_map_m.y, origin_map_m.z);
     let (dx, dy, dz) = (direction_map.x, direction_map.y, direction_map.z);
-    let height = |t: f64| oz + t * dz - terrain.elevation_m(ox + t * dx, oy + t * dy);
+    let rock_top = terrain.rock_max_height_m();
+    // (height above the surface, height above the top of the rock layer) at `t`.
+    let probe = |t: f64| {
+        let z = oz + t * dz;
+        let (ground, rock) = terrain.ground_and_rock_m(ox + t * dx, oy + t * dy);
+        (z - ground - rock, z - ground - rock_top)
+    };
+    let height = |t: f64| probe(t).0;
     let min_step = if params.min_step_m.is_finite() {
         params.min_step_m.max(1e-3)
     } else {
@@ -78,12 +92,23 @@ pub fn raycast_with(
     } else {
         0.01
     };
-    // How fast the height above the terrain can shrink per metre along the ray.
-    let closing_rate = (dz.abs() + max_slope * dx.hypot(dy)).max(1e-9);
+    let horizontal = dx.hypot(dy);
+    // How fast the height above the ground (and the rock layer's top) can shrink per metre
+    // along the ray, and how fast the height above the surface, rocks included, can.
+    let closing_rate = (dz.abs() + max_slope * horizontal).max(1e-9);
+    let rocky = rock_top > 0.0;
+    let (closing_rate_rocks, rock_min_step) = if rocky {
+        (
+            (dz.abs() + (max_slope + terrain.rock_max_slope()) * horizontal).max(1e-9),
+            min_step.min((terrain.rock_min_diameter_m() / 4.0).max(1e-3)),
+        )
+    } else {
+        (closing_rate, min_step)
+    };
     let top = terrain.max_elevation_m();
 
     let mut t = 0.0;
-    let mut h = height(0.0);
+    let (mut h, mut h_layer) = probe(0.0);
     // Also rejects NaN input.
     if !(h > 0.0 && max_range_m >= 0.0) {
         return None;
@@ -96,7 +121,7 @@ pub fn raycast_with(
         if t > max_range_m {
             return None;
         }
-        h = height(t);
+        (h, h_layer) = probe(t);
         if h.is_nan() || h <= 0.0 {
             // Only when the bound is attained exactly: the hit is here.
             return h.is_finite().then_some(t);
@@ -106,8 +131,18 @@ pub fn raycast_with(
         if t >= max_range_m {
             return None;
         }
-        let t_next = (t + (h / closing_rate).max(min_step)).min(max_range_m);
-        let h_next = height(t_next);
+        let safe = if rocky {
+            (h_layer / closing_rate).max(h / closing_rate_rocks)
+        } else {
+            h / closing_rate
+        };
+        let floor = if rocky && h_layer <= min_step * closing_rate {
+            rock_min_step
+        } else {
+            min_step
+        };
+        let t_next = (t + safe.max(floor)).min(max_range_m);
+        let (h_next, h_layer_next) = probe(t_next);
         if !h_next.is_finite() {
             return None;
         }
@@ -119,6 +154,7 @@ pub fn raycast_with(
         }
         t = t_next;
         h = h_next;
+        h_layer = h_layer_next;
     }
 }
 
@@ -184,6 +220,12 @@ mod tests {
         Terrain::new(42, TerrainParams::default())
     }
 
+    /// Rocks, ridges and a tilt, built once.
+    fn rocky() -> &'static Terrain {
+        static ROCKY: std::sync::OnceLock<Terrain> = std::sync::OnceLock::new();
+        ROCKY.get_or_init(|| Terrain::new(42, TerrainParams::landing_site()))
+    }
+
     fn down() -> UnitVector3<f64> {
         UnitVector3::new_normalize(Vector3::new(0.0, 0.0, -1.0))
     }
@@ -206,9 +248,19 @@ mod tests {
     #[test]
     fn straight_down_hits_a_crater_floor() {
         let t = terrain();
-        let c = t.craters().iter().copied().fold(t.craters()[0], |a, b| {
-            if b.diameter_m > a.diameter_m { b } else { a }
-        });
+        // The largest fresh crater (degraded ones are shallower).
+        let c = t
+            .craters()
+            .iter()
+            .copied()
+            .filter(|c| !c.degraded)
+            .fold(t.craters()[0], |a, b| {
+                if b.diameter_m > a.diameter_m || a.degraded {
+                    b
+                } else {
+                    a
+                }
+            });
         let range = raycast(
             &t,
             &Point3::new(c.centre_east_m, c.centre_north_m, 200.0),
@@ -246,6 +298,62 @@ mod tests {
         );
     }
 
+    #[test]
+    fn straight_down_hits_the_top_of_a_rock() {
+        let t = rocky();
+        let mut rocks = t.rocks().to_vec();
+        rocks.sort_by(|a, b| b.diameter_m.total_cmp(&a.diameter_m));
+        for r in rocks.iter().take(20) {
+            let (e, n) = (r.centre_east_m, r.centre_north_m);
+            let (ground, rock) = t.ground_and_rock_m(e, n);
+            assert!(rock >= r.height_m - 1e-12);
+            let z = ground + 50.0;
+            let range = raycast(t, &Point3::new(e, n, z), &down(), 100.0)
+                .unwrap_or_else(|| panic!("no hit"));
+            assert!(
+                (range - (z - ground - rock)).abs() < 0.01,
+                "{range} for {r:?}"
+            );
+        }
+    }
+
+    /// Grazing rays just above the ground of the rocky terrain: the march neither stops short
+    /// nor steps over a rock (checked against a dense scan of the ray).
+    #[test]
+    fn grazing_rays_do_not_step_over_rocks() {
+        let t = rocky();
+        let mut hits_on_rocks = 0;
+        for i in 0..300 {
+            let (e, n) = (f64::from(i) * 1.37 - 200.0, f64::from(i) * -0.91 + 120.0);
+            let az = f64::from(i) * 2.399;
+            let dip = 0.05 + 0.25 * f64::from(i % 7) / 6.0;
+            let dir = UnitVector3::new_normalize(Vector3::new(
+                dip.cos() * az.cos(),
+                dip.cos() * az.sin(),
+                -dip.sin(),
+            ));
+            let origin = Point3::new(e, n, t.elevation_m(e, n) + 1.2);
+            let Some(range) = raycast(t, &origin, &dir, 200.0) else {
+                continue;
+            };
+            let hit = origin + dir.into_inner() * range;
+            assert!((hit.z - t.elevation_m(hit.x, hit.y)).abs() < 0.01);
+            if t.rock_height_m(hit.x, hit.y) > 0.0 {
+                hits_on_rocks += 1;
+            }
+            let samples = (range / 0.005) as usize;
+            for k in 0..samples {
+                let p = origin + dir.into_inner() * (k as f64 * 0.005);
+                assert!(
+                    p.z - t.elevation_m(p.x, p.y) > -0.01,
+                    "ray {i} tunnelled at {} of {range}",
+                    k as f64 * 0.005
+                );
+            }
+        }
+        assert!(hits_on_rocks > 3, "{hits_on_rocks}");
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
 
@@ -256,21 +364,23 @@ mod tests {
             height in 2.0..400.0f64,
             azimuth in 0.0..std::f64::consts::TAU,
             off_nadir in 0.0..1.2f64,
+            with_rocks in any::<bool>(),
         ) {
-            let t = terrain();
+            let plain = terrain();
+            let t = if with_rocks { rocky() } else { &plain };
             let origin = Point3::new(e, n, t.elevation_m(e, n) + height);
             let dir = UnitVector3::new_normalize(Vector3::new(
                 off_nadir.sin() * azimuth.cos(),
                 off_nadir.sin() * azimuth.sin(),
                 -off_nadir.cos(),
             ));
-            let range = raycast(&t, &origin, &dir, 1e4);
+            let range = raycast(t, &origin, &dir, 1e4);
             prop_assert!(range.is_some());
             let range = range.unwrap_or_default();
             let hit = origin + dir.into_inner() * range;
             let h = hit.z - t.elevation_m(hit.x, hit.y);
             prop_assert!(h.abs() < 0.01, "hit {} m off the surface", h);
-            let exact = raycast_with(&t, &origin, &dir, 1e4, &RaycastParams { min_step_m: 0.01, max_slope: 20.0, tolerance_m: 1e-5 });
+            let exact = raycast_with(t, &origin, &dir, 1e4, &RaycastParams { min_step_m: 0.01, max_slope: 20.0, tolerance_m: 1e-5 });
             prop_assert!((exact.unwrap_or_default() - range).abs() < 0.01, "{:?} vs {}", exact, range);
             // No earlier crossing: sample the ray densely up to the hit.
             let samples = (range / 0.05) as usize;

@@ -302,6 +302,7 @@ mod tests {
                     half_extent_m: 0.0,
                     crater_diameter_min_m: 60.0,
                     crater_diameter_max_m: 60.0,
+                    crater_degraded_fraction: 0.0,
                     base_amplitude_m: 0.0,
                     ..TerrainParams::default()
                 },
@@ -369,6 +370,7 @@ mod tests {
                     half_extent_m: 0.0,
                     crater_diameter_min_m: 60.0,
                     crater_diameter_max_m: 60.0,
+                    crater_degraded_fraction: 0.0,
                     base_amplitude_m: 0.0,
                     albedo_variation: 0.0,
                     ..TerrainParams::default()

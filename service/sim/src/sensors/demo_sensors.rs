@@ -5,8 +5,8 @@ use pinpoint_core::sensor::{SensorId, SensorKind};
 
 use super::ImuBias;
 use super::{
-    AltimeterConfig, CameraConfig, DopplerConfig, ImuConfig, LidarConfig, NavFixConfig,
-    SensorModel, StarTrackerConfig, SunSensorConfig,
+    AltimeterConfig, CameraConfig, DopplerConfig, ImuConfig, LidarConfig, LidarStripeConfig,
+    NavFixConfig, SensorModel, StarTrackerConfig, SunSensorConfig, tilted_stripe_mount,
 };
 use crate::mounting::nadir_mount;
 use crate::reflectance::Reflectance;
@@ -23,6 +23,8 @@ pub struct DemoSensors {
     pub sun_sensor: Option<SunSensorConfig>,
     pub nav_fix: Option<NavFixConfig>,
     pub lidar: Option<LidarConfig>,
+    /// Scanning 2-D LIDARs (the seed paper's slope stripes).
+    pub lidar_stripes: Vec<LidarStripeConfig>,
     pub camera: Option<CameraConfig>,
 }
 
@@ -108,6 +110,24 @@ impl Default for DemoSensors {
                 max_range_m: 1500.0,
                 dropout_probability: 0.01,
             }),
+            // Two Hokuyo-type scanners, 10 Hz, 121 rays over 60 deg cross-track, leaning 15 deg
+            // fore and aft.
+            lidar_stripes: [("stripe0", 15.0_f64), ("stripe1", -15.0)]
+                .into_iter()
+                .map(|(id, tilt_deg)| LidarStripeConfig {
+                    id: demo_id(id),
+                    period_ns: 100 * MS,
+                    beams: 121,
+                    fov_rad: 60.0_f64.to_radians(),
+                    extrinsics: tilted_stripe_mount(
+                        tilt_deg.to_radians(),
+                        Vector3::new(0.0, 0.0, -0.5),
+                    ),
+                    range_sigma_m: 0.03,
+                    max_range_m: 1500.0,
+                    dropout_probability: 0.01,
+                })
+                .collect(),
             camera: Some(CameraConfig {
                 id: demo_id("cam0"),
                 period_ns: 500 * MS,
@@ -131,7 +151,7 @@ impl Default for DemoSensors {
 
 impl DemoSensors {
     /// The configured sensors, in a fixed order (IMU, Doppler, altimeter, star tracker, sun
-    /// sensor, navigation fix, LIDAR, camera).
+    /// sensor, navigation fix, flash LIDAR, LIDAR stripes, camera).
     pub fn models(&self) -> Vec<SensorModel> {
         let mut out = Vec::with_capacity(8);
         out.extend(
@@ -145,6 +165,12 @@ impl DemoSensors {
         out.extend(self.sun_sensor.clone().map(SensorModel::SunSensor));
         out.extend(self.nav_fix.clone().map(SensorModel::NavFix));
         out.extend(self.lidar.clone().map(SensorModel::Lidar));
+        out.extend(
+            self.lidar_stripes
+                .iter()
+                .cloned()
+                .map(SensorModel::LidarStripe),
+        );
         out.extend(self.camera.clone().map(SensorModel::Camera));
         out
     }
@@ -161,6 +187,7 @@ impl DemoSensors {
     pub fn without_imaging(self) -> Self {
         DemoSensors {
             lidar: None,
+            lidar_stripes: Vec::new(),
             camera: None,
             ..self
         }
@@ -174,7 +201,8 @@ mod tests {
     #[test]
     fn default_ids_are_valid() {
         for id in [
-            "imu0", "doppler0", "alt0", "star0", "sun0", "nav0", "lidar0", "cam0",
+            "imu0", "doppler0", "alt0", "star0", "sun0", "nav0", "lidar0", "stripe0", "stripe1",
+            "cam0",
         ] {
             assert!(SensorId::new(id).is_ok(), "{id}");
         }
@@ -191,6 +219,8 @@ mod tests {
             ("sun0", SensorKind::SunSensor, 5),
             ("nav0", SensorKind::NavFix, 1),
             ("lidar0", SensorKind::Lidar, 2),
+            ("stripe0", SensorKind::Lidar, 10),
+            ("stripe1", SensorKind::Lidar, 10),
             ("cam0", SensorKind::Camera, 2),
         ];
         assert_eq!(list.len(), want.len());

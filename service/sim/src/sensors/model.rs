@@ -6,8 +6,8 @@ use rand_chacha::ChaCha8Rng;
 
 use super::imu::ImuBias;
 use super::{
-    AltimeterConfig, CameraConfig, DopplerConfig, ImuConfig, LidarConfig, NavFixConfig,
-    StarTrackerConfig, SunSensorConfig,
+    AltimeterConfig, CameraConfig, DopplerConfig, ImuConfig, LidarConfig, LidarStripeConfig,
+    NavFixConfig, StarTrackerConfig, SunSensorConfig,
 };
 use crate::descent::TruthState;
 use crate::scene::Scene;
@@ -22,6 +22,7 @@ pub enum SensorModel {
     SunSensor(SunSensorConfig),
     NavFix(NavFixConfig),
     Lidar(LidarConfig),
+    LidarStripe(LidarStripeConfig),
     Camera(CameraConfig),
 }
 
@@ -35,6 +36,7 @@ impl SensorModel {
             SensorModel::SunSensor(c) => &c.id,
             SensorModel::NavFix(c) => &c.id,
             SensorModel::Lidar(c) => &c.id,
+            SensorModel::LidarStripe(c) => &c.id,
             SensorModel::Camera(c) => &c.id,
         }
     }
@@ -47,7 +49,7 @@ impl SensorModel {
             SensorModel::StarTracker(_) => SensorKind::StarTracker,
             SensorModel::SunSensor(_) => SensorKind::SunSensor,
             SensorModel::NavFix(_) => SensorKind::NavFix,
-            SensorModel::Lidar(_) => SensorKind::Lidar,
+            SensorModel::Lidar(_) | SensorModel::LidarStripe(_) => SensorKind::Lidar,
             SensorModel::Camera(_) => SensorKind::Camera,
         }
     }
@@ -62,6 +64,7 @@ impl SensorModel {
             SensorModel::SunSensor(c) => c.period_ns,
             SensorModel::NavFix(c) => c.period_ns,
             SensorModel::Lidar(c) => c.period_ns,
+            SensorModel::LidarStripe(c) => c.period_ns,
             SensorModel::Camera(c) => c.period_ns,
         }
     }
@@ -81,6 +84,7 @@ impl SensorModel {
             SensorModel::SunSensor(c) => Payload::SunSensor(c.measure(scene, truth, rng)),
             SensorModel::NavFix(c) => Payload::NavFix(c.measure(truth, rng)),
             SensorModel::Lidar(c) => Payload::Lidar(c.measure(scene, truth, rng)),
+            SensorModel::LidarStripe(c) => Payload::Lidar(c.measure(scene, truth, rng)),
             SensorModel::Camera(c) => Payload::Camera(c.measure(scene, truth, rng)),
         })
     }
