@@ -352,3 +352,52 @@ mod tests {
         assert!((altitude - 30.0).abs() < 10.0, "{altitude}");
     }
 }
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    /// `cargo test -p pinpoint-sim --release demo_sensor_timing -- --ignored --nocapture`
+    #[test]
+    #[ignore = "timing, run by hand in release"]
+    fn demo_sensor_timing() {
+        let config = DemoConfig::default();
+        let sim = DemoSim::new(config.clone());
+        let truth = sim.truth(20_000_000_000);
+        let scene = &sim.scene;
+        for model in config.sensors.models() {
+            let mut m = model;
+            let mut rng = crate::noise::sensor_rng(1, m.id());
+            let t0 = std::time::Instant::now();
+            let n = 3;
+            for _ in 0..n {
+                let _ = m.measure(scene, &truth, &mut rng);
+            }
+            eprintln!(
+                "{:>10}: {:8.3} ms per measurement",
+                m.id(),
+                t0.elapsed().as_secs_f64() * 1e3 / f64::from(n)
+            );
+        }
+        // To look at the camera: PINPOINT_SIM_PNG_DIR=/tmp/x writes cam.png and cam_shadows.png.
+        if let Some(dir) = std::env::var_os("PINPOINT_SIM_PNG_DIR") {
+            let dir = std::path::PathBuf::from(dir);
+            let Some(cam) = config.sensors.camera.clone() else {
+                return;
+            };
+            for (name, shadows) in [("cam.png", false), ("cam_shadows.png", true)] {
+                let cfg = crate::sensors::CameraConfig {
+                    cast_shadows: shadows,
+                    ..cam.clone()
+                };
+                let img = cfg.measure(scene, &truth, &mut crate::noise::sensor_rng(1, &cfg.id));
+                let gray = crate::io::GrayImage {
+                    width: img.width,
+                    height: img.height,
+                    pixels: img.pixels,
+                };
+                crate::io::write_png(&dir.join(name), &gray).unwrap_or_else(|e| panic!("{e}"));
+            }
+        }
+    }
+}

@@ -128,9 +128,12 @@ impl Default for DemoSensors {
                     dropout_probability: 0.01,
                 })
                 .collect(),
+            // 1 Hz without cast shadows keeps the demo in real time on two cores: a 256 x 256
+            // frame is ~65k analytic-terrain ray marches (~0.4 CPU-s in release); shadow rays
+            // would add ~1.7 CPU-s a frame (see the `demo_sensor_timing` test).
             camera: Some(CameraConfig {
                 id: demo_id("cam0"),
-                period_ns: 500 * MS,
+                period_ns: 1000 * MS,
                 width: 256,
                 height: 256,
                 horizontal_fov_rad: 45.0_f64.to_radians(),
@@ -142,7 +145,7 @@ impl Default for DemoSensors {
                 read_noise_dn: 1.0,
                 max_range_m: 5000.0,
                 reflectance: Reflectance::LunarLambert,
-                cast_shadows: true,
+                cast_shadows: false,
                 bit_depth: 8,
             }),
         }
@@ -221,7 +224,7 @@ mod tests {
             ("lidar0", SensorKind::Lidar, 2),
             ("stripe0", SensorKind::Lidar, 10),
             ("stripe1", SensorKind::Lidar, 10),
-            ("cam0", SensorKind::Camera, 2),
+            ("cam0", SensorKind::Camera, 1),
         ];
         assert_eq!(list.len(), want.len());
         for ((id, kind, period), (want_id, want_kind, hz)) in list.iter().zip(want) {
