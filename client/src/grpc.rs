@@ -115,6 +115,16 @@ impl GrpcPublisher {
         Ok(self.inner.publish_one(frame).await?.into_inner())
     }
 
+    /// Frames as they come from a channel, in one `Publish` stream; returns when the sender is
+    /// dropped.
+    pub async fn publish_stream(
+        &mut self,
+        frames: tokio::sync::mpsc::Receiver<v1::SensorFrame>,
+    ) -> Result<v1::IngestSummary, ClientError> {
+        let stream = tokio_stream::wrappers::ReceiverStream::new(frames);
+        Ok(self.inner.publish(stream).await?.into_inner())
+    }
+
     /// A stream of frames; the summary counts and lists the rejected ones.
     pub async fn publish(
         &mut self,

@@ -3,12 +3,14 @@
 //! - [`PerceptionClient`]: typed gRPC queries and streams (the guidance computer's view).
 //! - [`GrpcPublisher`]: send frames over the gRPC `Ingest` service.
 //! - [`ShmPublisher`]: send frames over iceoryx2 shared memory, as the acquisition processes do.
+//! - [`simulate`]: fly a simulated descent into any of those (or a JSON-lines file).
 //!
 //! The `pinpoint` CLI (src/bin/pinpoint.rs) is built on these.
 
 mod error;
 mod grpc;
 mod shm_publisher;
+pub mod simulate;
 
 pub use error::ClientError;
 pub use grpc::{DEFAULT_SERVER, GrpcPublisher, PerceptionClient};

@@ -149,3 +149,71 @@ fn unreachable_server_is_a_clear_error() {
         "{out}"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn simulate_into_a_file_then_publish_it_and_simulate_over_grpc() {
+    let pd = Pinpointd::start("simulate", &[]);
+    let dir = std::env::temp_dir().join(format!("pinpoint-e2e-sim-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("descent.jsonl");
+    let (code, out, err) = pinpoint(&[
+        "simulate",
+        "--via",
+        &format!("jsonl:{}", file.display()),
+        "--fast",
+        "--duration-s",
+        "1.5",
+        "--seed",
+        "7",
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    let lines = std::fs::read_to_string(&file).unwrap().lines().count();
+    // 1.5 s of the demo suite: at least the IMU's 300 samples plus the others.
+    assert!(lines > 350, "{lines} frames\n{out}");
+    assert!(out.contains(&format!("{lines} frames")), "{out}");
+
+    // Every simulated frame is valid for pinpointd.
+    let (code, out, err) = pinpoint(&[
+        "publish",
+        "--via",
+        "grpc",
+        "--server",
+        &pd.grpc_url(),
+        file.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(
+        out.contains(&format!("accepted {lines} rejected 0")),
+        "{out}"
+    );
+
+    // Straight over gRPC (a second run of the same clock is rejected as going back in time,
+    // so use a fresh service).
+    let pd2 = Pinpointd::start("simulate2", &[]);
+    let (code, out, err) = pinpoint(&[
+        "simulate",
+        "--via",
+        "grpc",
+        "--server",
+        &pd2.grpc_url(),
+        "--fast",
+        "--duration-s",
+        "0.5",
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("rejected 0"), "{out}");
+    let stats = pd2.stats().await;
+    assert!(count(&stats["acceptedTotal"]) > 100, "{stats}");
+
+    let (code, _, err) = pinpoint(&["simulate", "--scenario", "mars", "--via", "grpc"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("unknown scenario \"mars\"") && err.contains("demo"),
+        "{err}"
+    );
+    let (code, _, err) = pinpoint(&["simulate", "--via", "carrier-pigeon"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("expected shm, grpc or jsonl:OUT"), "{err}");
+    let _ = std::fs::remove_dir_all(dir);
+    drop(pd);
+}

@@ -44,6 +44,36 @@ enum Via {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Fly a simulated descent (pinpoint-sim) and publish every frame as the acquisition
+    /// processes would: over iceoryx2 (`--via shm`), over gRPC (`--via grpc`), or into a
+    /// JSON-lines file for `pinpoint publish` (`--via jsonl:OUT`, `-` for standard output).
+    Simulate {
+        /// Built-in scenario.
+        #[arg(long, default_value = "demo")]
+        scenario: String,
+        /// Seed of the world and of every sensor's noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// shm, grpc, or jsonl:OUT.
+        #[arg(long)]
+        via: String,
+        /// Mission time to simulate, seconds.
+        #[arg(long, default_value_t = 70.0)]
+        duration_s: f64,
+        /// Publish as fast as the sink takes frames instead of in real time. Over shm this can
+        /// overrun pinpointd's subscriber buffers (the oldest samples are overwritten).
+        #[arg(long, conflicts_with = "realtime")]
+        fast: bool,
+        /// Follow the wall clock (the default).
+        #[arg(long)]
+        realtime: bool,
+        /// gRPC address of pinpointd (with --via grpc).
+        #[arg(long, default_value = DEFAULT_SERVER, env = "PINPOINT_SERVER")]
+        server: String,
+        /// iceoryx2 service-name prefix (with --via shm).
+        #[arg(long, default_value = "", env = "PINPOINT_SHM_PREFIX")]
+        prefix: String,
+    },
     /// Print the lander state: each field with its uncertainty, or why it is unavailable.
     State(ServerArgs),
     /// Print the ranked landing sites.
@@ -286,8 +316,89 @@ fn read_frames(file: &Path) -> Result<Vec<v1::SensorFrame>, Failure> {
     Ok(frames)
 }
 
+async fn simulate(
+    scenario: &str,
+    seed: u64,
+    via: &str,
+    duration_s: f64,
+    fast: bool,
+    server: &str,
+    prefix: &str,
+) -> Result<(), Failure> {
+    use pinpoint_client::simulate::{self, Pace, SimulateError, Sink};
+    let config = simulate::scenario(scenario, seed).map_err(|e| fail(2, e.to_string()))?;
+    let sink = match via {
+        "shm" => Sink::Shm(Box::new(
+            ShmPublisher::new(prefix).map_err(|e| fail(3, e.to_string()))?,
+        )),
+        "grpc" => Sink::Grpc(GrpcPublisher::connect(server).await?),
+        "jsonl:-" => Sink::Jsonl(Box::new(std::io::BufWriter::new(std::io::stdout()))),
+        other => match other.strip_prefix("jsonl:") {
+            Some(path) if !path.is_empty() => Sink::Jsonl(Box::new(std::io::BufWriter::new(
+                std::fs::File::create(path)
+                    .map_err(|e| fail(2, format!("cannot create {path}: {e}")))?,
+            ))),
+            _ => {
+                return Err(fail(
+                    2,
+                    format!("--via {other:?}: expected shm, grpc or jsonl:OUT"),
+                ));
+            }
+        },
+    };
+    let to_stdout = via == "jsonl:-";
+    let pace = if fast { Pace::Fast } else { Pace::Realtime };
+    let report = simulate::run(config, duration_s, pace, sink)
+        .await
+        .map_err(|e| match e {
+            SimulateError::Client(c) => Failure::from(c),
+            SimulateError::BadDuration(_) | SimulateError::UnknownScenario(_) => {
+                fail(2, e.to_string())
+            }
+            other => fail(1, other.to_string()),
+        })?;
+    let summary = format!(
+        "simulated {:.1} s of {scenario} (seed {seed}) in {:.1} s: {} frames",
+        report.sim_time_s, report.wall_time_s, report.frames
+    );
+    if to_stdout {
+        eprintln!("{summary}");
+    } else {
+        println!("{summary}");
+    }
+    if let Some(s) = &report.ingest {
+        println!("pinpointd accepted {} rejected {}", s.accepted, s.rejected);
+        for r in &s.rejections {
+            println!(
+                "  frame {} ({}): {}: {}",
+                r.index, r.sensor_id, r.reason, r.message
+            );
+        }
+    }
+    if report.unheard > 0 {
+        return Err(fail(
+            3,
+            format!(
+                "{} frame(s) reached no subscriber: is pinpointd running with ingest.shm_prefix = {prefix:?}?",
+                report.unheard
+            ),
+        ));
+    }
+    Ok(())
+}
+
 async fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
+        Command::Simulate {
+            scenario,
+            seed,
+            via,
+            duration_s,
+            fast,
+            realtime: _,
+            server,
+            prefix,
+        } => simulate(&scenario, seed, &via, duration_s, fast, &server, &prefix).await?,
         Command::State(a) => {
             let s = PerceptionClient::connect(&a.server).await?.state().await?;
             if a.json {
