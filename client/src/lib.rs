@@ -7,6 +7,7 @@
 //!
 //! The `pinpoint` CLI (src/bin/pinpoint.rs) is built on these.
 
+pub mod bench;
 mod error;
 mod grpc;
 mod shm_publisher;

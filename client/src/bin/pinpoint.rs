@@ -43,7 +43,29 @@ enum Via {
 }
 
 #[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// The simulator: a 1024^2 ground-truth world and a 1-megapixel camera frame, one core.
+    /// Prints JSON (world_1024_ms, camera_1mp_ms, ...). Build with --release for real figures.
+    Sim {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Runs per figure (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Also time a camera frame with cast shadows (slow: tens of seconds).
+        #[arg(long)]
+        shadows: bool,
+        /// Print JSON (the only format; accepted for symmetry with the other commands).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Subcommand)]
 enum Command {
+    /// Measure speed; print JSON figures.
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// Fly a simulated descent (pinpoint-sim) and publish every frame as the acquisition
     /// processes would: over iceoryx2 (`--via shm`), over gRPC (`--via grpc`), or into a
     /// JSON-lines file for `pinpoint publish` (`--via jsonl:OUT`, `-` for standard output).
@@ -389,6 +411,16 @@ async fn simulate(
 
 async fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
+        Command::Bench(BenchCommand::Sim {
+            seed,
+            runs,
+            shadows,
+            json: _,
+        }) => {
+            let figures = pinpoint_client::bench::sim(seed, runs, shadows)
+                .map_err(|e| fail(1, e.to_string()))?;
+            println!("{figures}");
+        }
         Command::Simulate {
             scenario,
             seed,

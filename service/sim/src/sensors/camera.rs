@@ -126,15 +126,20 @@ impl CameraConfig {
         }
     }
 
-    /// Noise-free brightness of every pixel, DN (unclamped), row-major; None for sky.
+    /// Noise-free brightness of every pixel, DN (unclamped), row-major; None for sky. Uses
+    /// every core.
     pub fn render(&self, scene: &Scene, truth: &TruthState) -> Vec<Option<f64>> {
+        let threads = std::thread::available_parallelism().map_or(1, usize::from);
+        self.render_on(scene, truth, threads)
+    }
+
+    /// [`CameraConfig::render`] on `threads` threads (the result does not depend on it).
+    pub fn render_on(&self, scene: &Scene, truth: &TruthState, threads: usize) -> Vec<Option<f64>> {
         // map <- camera.
         let pose =
             Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * self.extrinsics;
         let mut out = vec![None; self.width * self.height];
-        let threads = std::thread::available_parallelism()
-            .map_or(1, usize::from)
-            .clamp(1, 16);
+        let threads = threads.clamp(1, 16);
         let rows_per_chunk = self.height.div_ceil(threads).max(1);
         std::thread::scope(|s| {
             for (i, chunk) in out

@@ -1,0 +1,105 @@
+//! `pinpoint bench ...`: measured figures, printed as JSON. Speed is measured here, never
+//! asserted in tests.
+
+use std::time::Instant;
+
+use pinpoint_core::terrain::GridGeometry;
+use pinpoint_sim::sensors::CameraConfig;
+use pinpoint_sim::{DemoConfig, DemoSim, Scene, Terrain, TerrainParams, truth};
+
+/// Median wall time of `runs` calls of `f`, ms.
+fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
+    let mut times: Vec<f64> = (0..runs.max(1))
+        .map(|_| {
+            let t0 = Instant::now();
+            f();
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times.get(times.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Why a benchmark could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error("the demo scenario has no camera")]
+    NoCamera,
+    #[error("{0}")]
+    World(String),
+}
+
+/// `pinpoint bench sim`: the simulator's two heavy jobs, on one core.
+///
+/// - `world_1024_ms`: ground-truth layers (elevation, rocks, slope) of a 1024 x 1024 grid at
+///   0.78 m over the `landing_site` terrain (craters, rocks, ridges), after `terrain_build_ms`
+///   to generate that world;
+/// - `camera_1mp_ms`: a 1024 x 1024 nadir camera frame from 500 m, one thread, no cast shadows;
+///   `camera_1mp_all_cores_ms` the same on every core; with `shadows`, also
+///   `camera_1mp_shadows_ms` (one thread, cast shadows on).
+pub fn sim(seed: u64, runs: usize, shadows: bool) -> Result<serde_json::Value, BenchError> {
+    let params = TerrainParams::landing_site();
+    let mut terrain = None;
+    let terrain_build_ms = median_ms(runs, || terrain = Some(Terrain::new(seed, params.clone())));
+    let terrain = terrain.ok_or_else(|| BenchError::World("no terrain was built".into()))?;
+    let grid = GridGeometry::centred(0.0, 0.0, 0.78, 1024, 1024)
+        .map_err(|e| BenchError::World(e.to_string()))?;
+    let mut layers_ok = Ok(());
+    let world_1024_ms = median_ms(runs, || {
+        if let Err(e) = truth::render(&terrain, &grid) {
+            layers_ok = Err(BenchError::World(e.to_string()));
+        }
+    });
+    layers_ok?;
+
+    let demo = DemoConfig {
+        seed,
+        terrain: params,
+        ..DemoConfig::default()
+    };
+    let sim = DemoSim::new(demo.clone());
+    let state = sim.truth(0);
+    let camera = demo.sensors.camera.clone().ok_or(BenchError::NoCamera)?;
+    let camera = CameraConfig {
+        width: 1024,
+        height: 1024,
+        cast_shadows: false,
+        ..camera
+    };
+    let scene = Scene {
+        terrain,
+        sun: demo.sun,
+    };
+    let camera_1mp_ms = median_ms(runs, || {
+        camera.render_on(&scene, &state, 1);
+    });
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let camera_1mp_all_cores_ms = median_ms(runs, || {
+        camera.render_on(&scene, &state, cores);
+    });
+    let mut out = serde_json::json!({
+        "bench": "sim",
+        "profile": if cfg!(debug_assertions) { "debug" } else { "release" },
+        "seed": seed,
+        "runs": runs,
+        "cores": cores,
+        "terrain_build_ms": terrain_build_ms,
+        "rocks": scene.terrain.rocks().len(),
+        "craters": scene.terrain.craters().len(),
+        "world_1024_ms": world_1024_ms,
+        "camera_1mp_ms": camera_1mp_ms,
+        "camera_1mp_all_cores_ms": camera_1mp_all_cores_ms,
+        "altitude_m": state.position_map_m.z,
+    });
+    if shadows {
+        let with_shadows = CameraConfig {
+            cast_shadows: true,
+            ..camera
+        };
+        let ms = median_ms(1, || {
+            with_shadows.render_on(&scene, &state, 1);
+        });
+        out["camera_1mp_shadows_ms"] = serde_json::json!(ms);
+    }
+    Ok(out)
+}
