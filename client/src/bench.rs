@@ -99,7 +99,9 @@ pub fn sim(seed: u64, runs: usize, shadows: bool) -> Result<serde_json::Value, B
         let ms = median_ms(1, || {
             with_shadows.render_on(&scene, &state, 1);
         });
-        out["camera_1mp_shadows_ms"] = serde_json::json!(ms);
+        if let Some(map) = out.as_object_mut() {
+            map.insert("camera_1mp_shadows_ms".into(), serde_json::json!(ms));
+        }
     }
     Ok(out)
 }

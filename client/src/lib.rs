@@ -10,6 +10,7 @@
 pub mod bench;
 mod error;
 mod grpc;
+pub mod render;
 mod shm_publisher;
 pub mod simulate;
 

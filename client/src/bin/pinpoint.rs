@@ -63,6 +63,24 @@ enum BenchCommand {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Write a scenario's ground truth (DEM, rocks and slope as GeoTIFF, a hillshade PNG) and
+    /// what its camera and LIDAR see at one moment (camera PNG, LIDAR points CSV) into a folder.
+    Render {
+        /// Built-in scenario.
+        #[arg(long, default_value = "demo")]
+        scenario: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Mission time of the camera and LIDAR frames, seconds.
+        #[arg(long, default_value_t = 30.0)]
+        at_time: f64,
+        /// Cell size of the ground-truth rasters, m (0.05 to 10).
+        #[arg(long, default_value_t = 1.0)]
+        cell_size_m: f64,
+        /// Output folder (created if needed).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Measure speed; print JSON figures.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -411,6 +429,28 @@ async fn simulate(
 
 async fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
+        Command::Render {
+            scenario,
+            seed,
+            at_time,
+            cell_size_m,
+            out,
+        } => {
+            let config = pinpoint_client::simulate::scenario(&scenario, seed)
+                .map_err(|e| fail(2, e.to_string()))?;
+            let written = pinpoint_client::render::render(config, at_time, cell_size_m, &out)
+                .map_err(|e| {
+                    let code = match e {
+                        pinpoint_client::render::RenderError::BadTime(_)
+                        | pinpoint_client::render::RenderError::Grid(_) => 2,
+                        _ => 1,
+                    };
+                    fail(code, e.to_string())
+                })?;
+            for line in written {
+                println!("{line}");
+            }
+        }
         Command::Bench(BenchCommand::Sim {
             seed,
             runs,
