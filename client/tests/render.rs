@@ -62,6 +62,44 @@ fn render_writes_dem_hillshade_camera_and_lidar() {
             .all(|p| p[2] > f64::from(lo) - 1.0 && p[2] < f64::from(hi) + 1.0)
     );
 
+    // Determinism: the same seed and scenario give byte-identical files.
+    let again = out.join("again");
+    let run = Command::new(env!("CARGO_BIN_EXE_pinpoint"))
+        .args(["render", "--cell-size-m", "8", "--at-time", "10", "--out"])
+        .arg(&again)
+        .output()
+        .unwrap();
+    assert!(run.status.success());
+    for name in ["dem.tif", "hillshade.png", "camera.png", "lidar.csv"] {
+        let a = std::fs::read(out.join(name)).unwrap();
+        let b = std::fs::read(again.join(name)).unwrap();
+        assert!(
+            a == b,
+            "{name} differs between two renders of the same seed"
+        );
+    }
+    // Another seed is another world.
+    let other = out.join("other");
+    let run = Command::new(env!("CARGO_BIN_EXE_pinpoint"))
+        .args([
+            "render",
+            "--seed",
+            "2",
+            "--cell-size-m",
+            "8",
+            "--at-time",
+            "10",
+            "--out",
+        ])
+        .arg(&other)
+        .output()
+        .unwrap();
+    assert!(run.status.success());
+    assert!(
+        std::fs::read(out.join("dem.tif")).unwrap()
+            != std::fs::read(other.join("dem.tif")).unwrap()
+    );
+
     let bad = Command::new(env!("CARGO_BIN_EXE_pinpoint"))
         .args(["render", "--cell-size-m", "0", "--out"])
         .arg(&out)
