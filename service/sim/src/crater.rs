@@ -17,6 +17,8 @@
 //! number `N(>= D) ~ D^-b` between `D_min` and `D_max` ([`diameter_from_uniform`],
 //! [`cumulative_fraction`]); `b = 2` is the lunar equilibrium slope.
 
+use crate::bucket_grid::BucketGrid;
+
 /// Depth from rim crest to floor, as a fraction of the diameter, of a fresh crater.
 pub const DEPTH_TO_DIAMETER: f64 = 0.2;
 /// Rim crest height above the surrounding plain, as a fraction of the diameter, of a fresh
@@ -250,14 +252,8 @@ impl CraterShape {
 pub struct CraterField {
     craters: Vec<Crater>,
     shapes: Vec<CraterShape>,
-    west_m: f64,
-    south_m: f64,
-    cell_m: f64,
-    cols: usize,
-    rows: usize,
-    /// Cell `i` (row-major from the south-west corner) holds `ids[starts[i]..starts[i + 1]]`.
-    starts: Vec<usize>,
-    ids: Vec<u32>,
+    /// Crater ids per cell.
+    index: BucketGrid<u32>,
     /// Largest sum of rim heights over the craters of one cell, m: no point is raised more.
     max_rim_sum_m: f64,
     /// Largest sum of profile slopes over the craters of one cell.
@@ -304,57 +300,18 @@ impl CraterField {
             }
             cell_m *= 2.0;
         };
-        // Counting sort into CSR: first the counts, then the fill.
-        let span = |c: &Crater| {
-            let r = c.influence_radius_m();
-            let cell = |v: f64, n: usize| ((v / cell_m).floor().max(0.0) as usize).min(n - 1);
-            (
-                cell(c.centre_east_m - r - west, cols),
-                cell(c.centre_east_m + r - west, cols),
-                cell(c.centre_north_m - r - south, rows),
-                cell(c.centre_north_m + r - south, rows),
-            )
-        };
-        let mut counts = vec![0usize; cols * rows + 1];
-        for c in &craters {
-            let (c0, c1, r0, r1) = span(c);
-            for row in r0..=r1 {
-                for col in c0..=c1 {
-                    if let Some(n) = counts.get_mut(row * cols + col + 1) {
-                        *n += 1;
-                    }
-                }
-            }
-        }
-        for i in 1..counts.len() {
-            let prev = counts.get(i - 1).copied().unwrap_or(0);
-            if let Some(n) = counts.get_mut(i) {
-                *n += prev;
-            }
-        }
-        let starts = counts;
-        let mut fill = starts.clone();
-        let mut ids = vec![0u32; starts.last().copied().unwrap_or(0)];
-        for (id, c) in craters.iter().enumerate() {
-            let (c0, c1, r0, r1) = span(c);
-            for row in r0..=r1 {
-                for col in c0..=c1 {
-                    if let Some(at) = fill.get_mut(row * cols + col)
-                        && let Some(slot) = ids.get_mut(*at)
-                    {
-                        *slot = id as u32;
-                        *at += 1;
-                    }
-                }
-            }
-        }
+        let index = BucketGrid::build(
+            (west, south),
+            cell_m,
+            (cols, rows),
+            &craters,
+            |c| (c.centre_east_m, c.centre_north_m, c.influence_radius_m()),
+            |id, _| id as u32,
+            0u32,
+        );
         let mut max_rim_sum_m: f64 = 0.0;
         let mut max_slope_sum: f64 = 0.0;
-        for w in starts.windows(2) {
-            let (Some(&a), Some(&b)) = (w.first(), w.get(1)) else {
-                continue;
-            };
-            let list = ids.get(a..b).unwrap_or(&[]);
+        for list in index.buckets() {
             let rim_sum: f64 = list
                 .iter()
                 .filter_map(|&id| shapes.get(id as usize))
@@ -371,13 +328,7 @@ impl CraterField {
         CraterField {
             craters,
             shapes,
-            west_m: west,
-            south_m: south,
-            cell_m,
-            cols,
-            rows,
-            starts,
-            ids,
+            index,
             max_rim_sum_m,
             max_slope_sum,
         }
@@ -399,20 +350,10 @@ impl CraterField {
 
     #[inline]
     fn cell_shapes(&self, east_m: f64, north_m: f64) -> impl Iterator<Item = &CraterShape> {
-        let fc = (east_m - self.west_m) / self.cell_m;
-        let fr = (north_m - self.south_m) / self.cell_m;
-        // Also rejects NaN.
-        let ids: &[u32] =
-            if fc >= 0.0 && fr >= 0.0 && fc < self.cols as f64 && fr < self.rows as f64 {
-                let cell = fr as usize * self.cols + fc as usize;
-                match (self.starts.get(cell), self.starts.get(cell + 1)) {
-                    (Some(&start), Some(&end)) => self.ids.get(start..end).unwrap_or(&[]),
-                    _ => &[],
-                }
-            } else {
-                &[]
-            };
-        ids.iter().filter_map(|&id| self.shapes.get(id as usize))
+        self.index
+            .cell(east_m, north_m)
+            .iter()
+            .filter_map(|&id| self.shapes.get(id as usize))
     }
 
     /// Summed relief of all craters at (east, north), m.

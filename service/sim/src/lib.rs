@@ -16,6 +16,7 @@
 //! - [`sensors`]: the sensor models; [`noise`]: their seeded noise.
 //! - [`demo_sim`]: the driver.
 
+pub mod bucket_grid;
 pub mod crater;
 pub mod demo_sim;
 pub mod descent;

@@ -14,6 +14,8 @@
 //! Overlapping rocks merge (the higher cap wins), and the rock layer sits on the smooth ground.
 
 use rand::Rng;
+
+use crate::bucket_grid::BucketGrid;
 use rand_chacha::ChaCha8Rng;
 
 /// The rock population.
@@ -158,13 +160,8 @@ impl RockShape {
 #[derive(Debug, Clone)]
 pub struct RockField {
     rocks: Vec<Rock>,
-    west_m: f64,
-    south_m: f64,
-    inv_cell: f64,
-    cols: usize,
-    rows: usize,
-    starts: Vec<u32>,
-    shapes: Vec<RockShape>,
+    /// Copies of the rock shapes per cell (inline, for cache-friendly queries).
+    index: BucketGrid<RockShape>,
     max_height_m: f64,
     max_slope: f64,
     min_diameter_m: f64,
@@ -204,36 +201,6 @@ impl RockField {
         let cell = max_d.max(0.25).max((w * h / MAX_CELLS).sqrt());
         let cols = ((w / cell).ceil() as usize).max(1);
         let rows = ((h / cell).ceil() as usize).max(1);
-        let inv_cell = 1.0 / cell;
-        let span = |r: &Rock| {
-            let rad = r.diameter_m / 2.0;
-            let at = |v: f64, n: usize| ((v * inv_cell).floor().max(0.0) as usize).min(n - 1);
-            (
-                at(r.centre_east_m - rad - west, cols),
-                at(r.centre_east_m + rad - west, cols),
-                at(r.centre_north_m - rad - south, rows),
-                at(r.centre_north_m + rad - south, rows),
-            )
-        };
-        let mut counts = vec![0u32; cols * rows + 1];
-        for r in &rocks {
-            let (c0, c1, r0, r1) = span(r);
-            for row in r0..=r1 {
-                for col in c0..=c1 {
-                    if let Some(n) = counts.get_mut(row * cols + col + 1) {
-                        *n += 1;
-                    }
-                }
-            }
-        }
-        for i in 1..counts.len() {
-            let prev = counts.get(i - 1).copied().unwrap_or(0);
-            if let Some(n) = counts.get_mut(i) {
-                *n += prev;
-            }
-        }
-        let starts = counts;
-        let mut fill = starts.clone();
         let empty = RockShape {
             east_m: 0.0,
             north_m: 0.0,
@@ -241,37 +208,27 @@ impl RockField {
             curvature: 0.0,
             height_m: 0.0,
         };
-        let mut shapes = vec![empty; starts.last().copied().unwrap_or(0) as usize];
-        for r in &rocks {
-            let rad = (r.diameter_m / 2.0).max(1e-9);
-            let shape = RockShape {
-                east_m: r.centre_east_m,
-                north_m: r.centre_north_m,
-                radius_sq_m2: rad * rad,
-                curvature: r.height_m / (rad * rad),
-                height_m: r.height_m,
-            };
-            let (c0, c1, r0, r1) = span(r);
-            for row in r0..=r1 {
-                for col in c0..=c1 {
-                    if let Some(at) = fill.get_mut(row * cols + col)
-                        && let Some(slot) = shapes.get_mut(*at as usize)
-                    {
-                        *slot = shape;
-                        *at += 1;
-                    }
+        let index = BucketGrid::build(
+            (west, south),
+            cell,
+            (cols, rows),
+            &rocks,
+            |r| (r.centre_east_m, r.centre_north_m, r.diameter_m / 2.0),
+            |_, r| {
+                let rad = (r.diameter_m / 2.0).max(1e-9);
+                RockShape {
+                    east_m: r.centre_east_m,
+                    north_m: r.centre_north_m,
+                    radius_sq_m2: rad * rad,
+                    curvature: r.height_m / (rad * rad),
+                    height_m: r.height_m,
                 }
-            }
-        }
+            },
+            empty,
+        );
         RockField {
             rocks,
-            west_m: west,
-            south_m: south,
-            inv_cell,
-            cols,
-            rows,
-            starts,
-            shapes,
+            index,
             max_height_m,
             max_slope,
             min_diameter_m: min_d,
@@ -299,17 +256,7 @@ impl RockField {
 
     #[inline]
     fn cell(&self, east_m: f64, north_m: f64) -> &[RockShape] {
-        let fc = (east_m - self.west_m) * self.inv_cell;
-        let fr = (north_m - self.south_m) * self.inv_cell;
-        // Also rejects NaN.
-        if !(fc >= 0.0 && fr >= 0.0 && fc < self.cols as f64 && fr < self.rows as f64) {
-            return &[];
-        }
-        let cell = fr as usize * self.cols + fc as usize;
-        match (self.starts.get(cell), self.starts.get(cell + 1)) {
-            (Some(&a), Some(&b)) => self.shapes.get(a as usize..b as usize).unwrap_or(&[]),
-            _ => &[],
-        }
+        self.index.cell(east_m, north_m)
     }
 
     /// Height of the rock layer above the ground at (east, north), m (0 off the rocks).
