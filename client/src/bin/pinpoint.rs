@@ -324,6 +324,17 @@ fn print_stats(s: &v1::Stats) {
     }
 }
 
+/// An ingest summary: the counts, then each listed rejection.
+fn print_summary(s: &v1::IngestSummary) {
+    println!("accepted {} rejected {}", s.accepted, s.rejected);
+    for r in &s.rejections {
+        println!(
+            "  frame {} ({}): {}: {}",
+            r.index, r.sensor_id, r.reason, r.message
+        );
+    }
+}
+
 fn read_frames(file: &Path) -> Result<Vec<v1::SensorFrame>, Failure> {
     let name = file.display().to_string();
     let text = if name == "-" {
@@ -407,13 +418,8 @@ async fn simulate(
         println!("{summary}");
     }
     if let Some(s) = &report.ingest {
-        println!("pinpointd accepted {} rejected {}", s.accepted, s.rejected);
-        for r in &s.rejections {
-            println!(
-                "  frame {} ({}): {}: {}",
-                r.index, r.sensor_id, r.reason, r.message
-            );
-        }
+        print!("pinpointd ");
+        print_summary(s);
     }
     if report.unheard > 0 {
         return Err(fail(
@@ -545,16 +551,7 @@ async fn run(cli: Cli) -> Result<(), Failure> {
                         .await?
                         .publish(frames)
                         .await?;
-                    println!(
-                        "accepted {} rejected {}",
-                        summary.accepted, summary.rejected
-                    );
-                    for r in &summary.rejections {
-                        println!(
-                            "  frame {} ({}): {}: {}",
-                            r.index, r.sensor_id, r.reason, r.message
-                        );
-                    }
+                    print_summary(&summary);
                     if summary.rejected > 0 {
                         return Err(fail(
                             1,
