@@ -10,8 +10,10 @@ use pinpoint_sim::{DemoConfig, DemoSim};
 
 use crate::{ClientError, GrpcPublisher, ShmPublisher};
 
-/// The built-in scenarios.
-pub const SCENARIOS: [&str; 1] = ["demo"];
+/// The built-in scenarios: `demo` (500 m to a 30 m hover in 60 s, the `pinpointd --demo`
+/// flight) and `descent_2km` (approach from 2 km, hover, divert, terminal descent, touchdown at
+/// 150 s, over rocky terrain).
+pub const SCENARIOS: [&str; 2] = ["demo", "descent_2km"];
 
 /// Where the frames go.
 pub enum Sink {
@@ -75,7 +77,16 @@ pub fn scenario(name: &str, seed: u64) -> Result<DemoConfig, SimulateError> {
             seed,
             ..DemoConfig::default()
         }),
+        "descent_2km" => Ok(DemoConfig::descent_2km(seed)),
         other => Err(SimulateError::UnknownScenario(other.to_owned())),
+    }
+}
+
+/// How long a scenario flies by default, s (a little past touchdown or the hover start).
+pub fn default_duration_s(name: &str) -> f64 {
+    match name {
+        "descent_2km" => 160.0,
+        _ => 70.0,
     }
 }
 

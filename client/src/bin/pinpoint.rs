@@ -66,7 +66,7 @@ enum Command {
     /// Write a scenario's ground truth (DEM, rocks and slope as GeoTIFF, a hillshade PNG) and
     /// what its camera and LIDAR see at one moment (camera PNG, LIDAR points CSV) into a folder.
     Render {
-        /// Built-in scenario.
+        /// Built-in scenario: demo or descent_2km.
         #[arg(long, default_value = "demo")]
         scenario: String,
         #[arg(long, default_value_t = 1)]
@@ -88,7 +88,7 @@ enum Command {
     /// processes would: over iceoryx2 (`--via shm`), over gRPC (`--via grpc`), or into a
     /// JSON-lines file for `pinpoint publish` (`--via jsonl:OUT`, `-` for standard output).
     Simulate {
-        /// Built-in scenario.
+        /// Built-in scenario: demo or descent_2km.
         #[arg(long, default_value = "demo")]
         scenario: String,
         /// Seed of the world and of every sensor's noise.
@@ -97,9 +97,10 @@ enum Command {
         /// shm, grpc, or jsonl:OUT.
         #[arg(long)]
         via: String,
-        /// Mission time to simulate, seconds.
-        #[arg(long, default_value_t = 70.0)]
-        duration_s: f64,
+        /// Mission time to simulate, seconds (default: the scenario's, 70 s for demo, 160 s for
+        /// descent_2km).
+        #[arg(long)]
+        duration_s: Option<f64>,
         /// Publish as fast as the sink takes frames instead of in real time. Over shm this can
         /// overrun pinpointd's subscriber buffers (the oldest samples are overwritten).
         #[arg(long, conflicts_with = "realtime")]
@@ -371,13 +372,14 @@ async fn simulate(
     scenario: &str,
     seed: u64,
     via: &str,
-    duration_s: f64,
+    duration_s: Option<f64>,
     fast: bool,
     server: &str,
     prefix: &str,
 ) -> Result<(), Failure> {
     use pinpoint_client::simulate::{self, Pace, SimulateError, Sink};
     let config = simulate::scenario(scenario, seed).map_err(|e| fail(2, e.to_string()))?;
+    let duration_s = duration_s.unwrap_or_else(|| simulate::default_duration_s(scenario));
     let sink = match via {
         "shm" => Sink::Shm(Box::new(
             ShmPublisher::new(prefix).map_err(|e| fail(3, e.to_string()))?,

@@ -40,6 +40,30 @@ impl Default for DemoConfig {
     }
 }
 
+/// Height of the body origin above the ground at touchdown (the legs), m.
+pub const LEG_HEIGHT_M: f64 = 1.5;
+
+impl DemoConfig {
+    /// The 2 km landing ([`DemoDescent::from_two_km`]) over the landing-site terrain (rocks,
+    /// ridges, tilt), diverting to a site 45 m south-east of the map origin, with the demo
+    /// sensor suite. Touchdown is at the ground height of the site plus [`LEG_HEIGHT_M`].
+    pub fn descent_2km(seed: u64) -> Self {
+        let terrain = TerrainParams::landing_site();
+        let (east, north) = (40.0, -20.0);
+        let ground = Terrain::new(seed, terrain.clone()).elevation_m(east, north);
+        DemoConfig {
+            seed,
+            terrain,
+            descent: DemoDescent::from_two_km(nalgebra::Vector3::new(
+                east,
+                north,
+                ground + LEG_HEIGHT_M,
+            )),
+            ..DemoConfig::default()
+        }
+    }
+}
+
 /// One sensor's schedule and noise stream.
 #[derive(Debug, Clone)]
 struct Channel {
@@ -350,6 +374,32 @@ mod tests {
         let p = end.position_map_m;
         let altitude = p.z - sim.terrain().elevation_m(p.x, p.y);
         assert!((altitude - 30.0).abs() < 10.0, "{altitude}");
+    }
+
+    #[test]
+    fn the_two_km_landing_touches_down_on_its_legs_with_valid_frames() {
+        let config = DemoConfig {
+            sensors: DemoSensors::default().without_imaging(),
+            ..DemoConfig::descent_2km(3)
+        };
+        let mut sim = DemoSim::new(config);
+        let start = sim.truth(0).position_map_m;
+        assert!(start.z - sim.terrain().elevation_m(start.x, start.y) > 1900.0);
+        let frames = sim.frames_until(151 * S);
+        frames.iter().for_each(check_frame);
+        let p = sim.truth(151 * S).position_map_m;
+        let clearance = p.z - sim.terrain().elevation_m(p.x, p.y);
+        assert!((clearance - LEG_HEIGHT_M).abs() < 1e-6, "{clearance}");
+        // The altimeter sees the ground about a leg height below at the end.
+        let last_alt = frames
+            .iter()
+            .rev()
+            .find_map(|f| match &f.payload {
+                Payload::Altimeter(a) => Some(a.slant_range_m()),
+                _ => None,
+            })
+            .unwrap_or_else(|| panic!("no altimeter frame"));
+        assert!(last_alt < LEG_HEIGHT_M + 0.5, "{last_alt}");
     }
 }
 

@@ -37,7 +37,22 @@ pub struct TruthState {
     pub angular_rate_body_rad_s: Vector3<f64>,
 }
 
+/// A point the lander passes at a given time, with zero acceleration there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Waypoint {
+    /// Mission time, s.
+    pub t_s: f64,
+    pub position_map_m: Vector3<f64>,
+    pub velocity_map_m_s: Vector3<f64>,
+}
+
 /// A smooth powered descent to a hover point.
+///
+/// With two or more `waypoints` the translation follows them instead of the start/end pair:
+/// between consecutive waypoints each axis is the quintic that matches position and velocity
+/// at both ends with zero acceleration there (so position, velocity and acceleration stay
+/// continuous); before the first waypoint the lander is at its state, after the last it holds
+/// the last position at rest (the last waypoint's velocity is taken as zero).
 #[derive(Debug, Clone, PartialEq)]
 pub struct DemoDescent {
     pub start_position_map_m: Vector3<f64>,
@@ -53,6 +68,8 @@ pub struct DemoDescent {
     pub roll_period_s: f64,
     pub pitch_amplitude_rad: f64,
     pub pitch_period_s: f64,
+    /// Waypoints in time order; fewer than two: the start/end descent above.
+    pub waypoints: Vec<Waypoint>,
 }
 
 impl Default for DemoDescent {
@@ -68,7 +85,95 @@ impl Default for DemoDescent {
             roll_period_s: 17.0,
             pitch_amplitude_rad: 1.0_f64.to_radians(),
             pitch_period_s: 23.0,
+            waypoints: Vec::new(),
         }
+    }
+}
+
+impl DemoDescent {
+    /// A landing from 2 km: approach and braking (0-70 s, from 2000 m and 50 m/s to 120 m),
+    /// hover over the planned site (80-88 s), a 60 m divert to a safer one (88-103 s), and the
+    /// terminal descent at 1 m/s or less to touchdown at `touchdown_map_m` (the body origin
+    /// at touchdown, i.e. the ground plus the leg height) at 135 s.
+    pub fn from_two_km(touchdown_map_m: Vector3<f64>) -> Self {
+        let site = touchdown_map_m;
+        let planned = site + Vector3::new(-48.0, 36.0, 0.0);
+        let up = |v: Vector3<f64>, h: f64| Vector3::new(v.x, v.y, site.z + h);
+        let w = |t_s: f64, position_map_m: Vector3<f64>, velocity_map_m_s: Vector3<f64>| Waypoint {
+            t_s,
+            position_map_m,
+            velocity_map_m_s,
+        };
+        DemoDescent {
+            waypoints: vec![
+                w(
+                    0.0,
+                    up(planned + Vector3::new(-1400.0, 560.0, 0.0), 2000.0),
+                    Vector3::new(30.0, -12.0, -38.0),
+                ),
+                w(
+                    45.0,
+                    up(planned + Vector3::new(-160.0, 64.0, 0.0), 420.0),
+                    Vector3::new(7.0, -2.8, -14.0),
+                ),
+                w(
+                    70.0,
+                    up(planned + Vector3::new(-10.0, 4.0, 0.0), 120.0),
+                    Vector3::new(0.8, -0.3, -4.0),
+                ),
+                w(80.0, up(planned, 100.0), Vector3::zeros()),
+                w(88.0, up(planned, 100.0), Vector3::zeros()),
+                w(103.0, up(site, 95.0), Vector3::zeros()),
+                w(110.0, up(site, 90.0), Vector3::new(0.0, 0.0, -2.5)),
+                w(140.0, up(site, 10.0), Vector3::new(0.0, 0.0, -1.0)),
+                w(150.0, up(site, 0.0), Vector3::zeros()),
+            ],
+            ..DemoDescent::default()
+        }
+    }
+
+    /// The translation at `t_s` from the waypoints (at least two).
+    fn along_waypoints(&self, t_s: f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+        let (Some(first), Some(last)) = (self.waypoints.first(), self.waypoints.last()) else {
+            return (Vector3::zeros(), Vector3::zeros(), Vector3::zeros());
+        };
+        if t_s <= first.t_s {
+            return (
+                first.position_map_m,
+                first.velocity_map_m_s,
+                Vector3::zeros(),
+            );
+        }
+        if t_s >= last.t_s {
+            return (last.position_map_m, Vector3::zeros(), Vector3::zeros());
+        }
+        let n = self.waypoints.len();
+        for (i, pair) in self.waypoints.windows(2).enumerate() {
+            let (Some(a), Some(b)) = (pair.first(), pair.get(1)) else {
+                continue;
+            };
+            if t_s < b.t_s {
+                let duration = (b.t_s - a.t_s).max(1e-9);
+                let v1 = if i + 2 == n {
+                    Vector3::zeros()
+                } else {
+                    b.velocity_map_m_s
+                };
+                let (p0, v0, p1) = (a.position_map_m, a.velocity_map_m_s, b.position_map_m);
+                let axis = |x0: f64, v0: f64, x1: f64, v1: f64| {
+                    Quintic::between(x0, v0, x1, v1, duration).at(t_s - a.t_s)
+                };
+                let e = axis(p0.x, v0.x, p1.x, v1.x);
+                let n_ = axis(p0.y, v0.y, p1.y, v1.y);
+                let u = axis(p0.z, v0.z, p1.z, v1.z);
+                return (
+                    Vector3::new(e.0, n_.0, u.0),
+                    Vector3::new(e.1, n_.1, u.1),
+                    Vector3::new(e.2, n_.2, u.2),
+                );
+            }
+        }
+        (last.position_map_m, Vector3::zeros(), Vector3::zeros())
     }
 }
 
@@ -81,14 +186,22 @@ struct Quintic {
     c4: f64,
     c5: f64,
     x1: f64,
+    v1: f64,
     duration_s: f64,
 }
 
 impl Quintic {
     /// From (x0, v0, a0 = 0) to (x1, 0, 0) in `duration_s`.
     fn new(x0: f64, v0: f64, x1: f64, duration_s: f64) -> Self {
+        Self::between(x0, v0, x1, 0.0, duration_s)
+    }
+
+    /// From (x0, v0, 0) to (x1, v1, 0) in `duration_s`: with `E = x1 - x0 - v0 T` and
+    /// `V = (v1 - v0) T` the conditions at s = 1 give `c3 = 10E - 4V`, `c4 = 7V - 15E`,
+    /// `c5 = 6E - 3V`.
+    fn between(x0: f64, v0: f64, x1: f64, v1: f64, duration_s: f64) -> Self {
         let e = x1 - x0 - v0 * duration_s;
-        let v = -v0 * duration_s;
+        let v = (v1 - v0) * duration_s;
         Quintic {
             x0,
             v0,
@@ -96,14 +209,15 @@ impl Quintic {
             c4: 7.0 * v - 15.0 * e,
             c5: 6.0 * e - 3.0 * v,
             x1,
+            v1,
             duration_s,
         }
     }
 
-    /// (position, velocity, acceleration) at `t_s >= 0`.
+    /// (position, velocity, acceleration) at `t_s >= 0`; after the end, moving on at `v1`.
     fn at(&self, t_s: f64) -> (f64, f64, f64) {
         if t_s >= self.duration_s {
-            return (self.x1, 0.0, 0.0);
+            return (self.x1 + self.v1 * (t_s - self.duration_s), self.v1, 0.0);
         }
         let t_s = t_s.max(0.0);
         let big_t = self.duration_s;
@@ -121,6 +235,18 @@ impl DemoDescent {
     /// Ground truth at mission time `t_ns`.
     pub fn truth(&self, t_ns: u64) -> TruthState {
         let t_s = t_ns as f64 * 1e-9;
+        if self.waypoints.len() >= 2 {
+            let (position, velocity, acceleration) = self.along_waypoints(t_s);
+            let (attitude, angular_rate_body_rad_s) = self.attitude(t_s);
+            return TruthState {
+                t_ns,
+                position_map_m: position,
+                velocity_map_m_s: velocity,
+                acceleration_map_m_s2: acceleration,
+                attitude,
+                angular_rate_body_rad_s,
+            };
+        }
         let duration = if self.duration_s.is_finite() {
             self.duration_s.max(1.0)
         } else {
@@ -273,5 +399,45 @@ mod tests {
         let x20 = d.truth(20_000_000_000).attitude * Vector3::x();
         let heading = x20.y.atan2(x20.x).to_degrees();
         assert!((heading - 10.0).abs() < 0.5, "{heading}");
+    }
+
+    #[test]
+    fn two_km_landing_passes_its_waypoints_smoothly_and_touches_down() {
+        let site = Vector3::new(40.0, -20.0, 3.0);
+        let d = DemoDescent::from_two_km(site);
+        let at = |t_s: f64| d.truth((t_s * NS) as u64);
+        assert!((at(0.0).position_map_m.z - 2003.0).abs() < 1e-9);
+        for w in &d.waypoints {
+            let s = at(w.t_s);
+            assert!(
+                (s.position_map_m - w.position_map_m).norm() < 1e-6,
+                "{}",
+                w.t_s
+            );
+        }
+        // Touchdown at rest, and it stays there.
+        for t in [150.0, 200.0] {
+            let s = at(t);
+            assert!((s.position_map_m - site).norm() < 1e-9 && s.velocity_map_m_s.norm() < 1e-9);
+        }
+        // Continuity and the derivatives, sampled across every waypoint.
+        let dt = 1e-3;
+        let mut t = 0.5;
+        while t < 150.0 {
+            let (a, b, c) = (at(t - dt), at(t), at(t + dt));
+            let v_fd = (c.position_map_m - a.position_map_m) / (2.0 * dt);
+            let a_fd = (c.velocity_map_m_s - a.velocity_map_m_s) / (2.0 * dt);
+            assert!((v_fd - b.velocity_map_m_s).norm() < 1e-3, "v at {t}");
+            assert!((a_fd - b.acceleration_map_m_s2).norm() < 1e-2, "a at {t}");
+            // A lander's engine, not a rocket sled: accelerations stay below 3 m/s^2.
+            assert!(
+                b.acceleration_map_m_s2.norm() < 3.0,
+                "{} at {t}",
+                b.acceleration_map_m_s2.norm()
+            );
+            t += 0.25;
+        }
+        // The terminal descent is slow.
+        assert!(at(145.0).velocity_map_m_s.norm() < 1.5);
     }
 }
