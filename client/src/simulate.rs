@@ -56,8 +56,10 @@ pub struct SimulateReport {
 /// Why a run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum SimulateError {
-    #[error("unknown scenario {0:?}; built-in scenarios: {known}", known = SCENARIOS.join(", "))]
+    #[error("unknown scenario {0:?}; built-in scenarios: {known}, or a scenario file (.toml)", known = SCENARIOS.join(", "))]
     UnknownScenario(String),
+    #[error("scenario file {file}: {detail}")]
+    Scenario { file: String, detail: String },
     #[error("--duration-s must be a positive number of seconds, got {0}")]
     BadDuration(f64),
     #[error(transparent)]
@@ -70,24 +72,38 @@ pub enum SimulateError {
     Json(#[from] json::JsonError),
 }
 
-/// The scenario's configuration.
-pub fn scenario(name: &str, seed: u64) -> Result<DemoConfig, SimulateError> {
-    match name {
-        "demo" => Ok(DemoConfig {
-            seed,
-            ..DemoConfig::default()
-        }),
-        "descent_2km" => Ok(DemoConfig::descent_2km(seed)),
-        other => Err(SimulateError::UnknownScenario(other.to_owned())),
+/// The scenario's configuration: a built-in name, or a scenario file (TOML, see
+/// `pinpoint_sim::scenario`; the shipped ones are in `scenarios/`). `seed` replaces the seed of
+/// a built-in scenario; a file keeps its own unless `seed` is given.
+pub fn scenario(name_or_file: &str, seed: Option<u64>) -> Result<DemoConfig, SimulateError> {
+    let mut config = match name_or_file {
+        "demo" => DemoConfig::default(),
+        "descent_2km" => DemoConfig::descent_2km(seed.unwrap_or(1)),
+        other if other.ends_with(".toml") || std::path::Path::new(other).is_file() => {
+            let text = std::fs::read_to_string(other).map_err(|e| SimulateError::Scenario {
+                file: other.to_owned(),
+                detail: e.to_string(),
+            })?;
+            DemoConfig::from_toml(&text).map_err(|e| SimulateError::Scenario {
+                file: other.to_owned(),
+                detail: e.to_string(),
+            })?
+        }
+        other => return Err(SimulateError::UnknownScenario(other.to_owned())),
+    };
+    if let Some(seed) = seed {
+        config.seed = seed;
     }
+    Ok(config)
 }
 
-/// How long a scenario flies by default, s (a little past touchdown or the hover start).
-pub fn default_duration_s(name: &str) -> f64 {
-    match name {
-        "descent_2km" => 160.0,
-        _ => 70.0,
-    }
+/// How long a scenario flies by default, s: 10 s past its last waypoint, or 70 s.
+pub fn default_duration_s(config: &DemoConfig) -> f64 {
+    config
+        .descent
+        .waypoints
+        .last()
+        .map_or(70.0, |w| w.t_s + 10.0)
 }
 
 /// Simulated time advanced per step in fast mode.

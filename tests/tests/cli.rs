@@ -217,3 +217,53 @@ async fn simulate_into_a_file_then_publish_it_and_simulate_over_grpc() {
     let _ = std::fs::remove_dir_all(dir);
     drop(pd);
 }
+
+#[test]
+fn scenario_files_drive_simulate_and_bad_ones_name_the_field() {
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/demo.toml");
+    let (code, out, err) = pinpoint(&[
+        "simulate",
+        "--scenario",
+        shipped,
+        "--via",
+        "jsonl:-",
+        "--fast",
+        "--duration-s",
+        "0.2",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.lines().count() > 40, "{}", out.lines().count());
+    // What --print-scenario writes, --scenario reads back.
+    let (code, printed, _) =
+        pinpoint(&["simulate", "--scenario", "descent_2km", "--print-scenario"]);
+    assert_eq!(code, 0);
+    assert_eq!(
+        printed.trim(),
+        std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../scenarios/descent_2km.toml"
+        ))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .collect::<Vec<_>>()
+        .join("\n")
+        .trim()
+    );
+    let bad =
+        std::env::temp_dir().join(format!("pinpoint-bad-scenario-{}.toml", std::process::id()));
+    std::fs::write(&bad, printed.replacen("bit_depth = 8", "bit_depth = 9", 1)).unwrap();
+    let (code, _, err) = pinpoint(&[
+        "simulate",
+        "--scenario",
+        bad.to_str().unwrap(),
+        "--via",
+        "jsonl:-",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("sensors.camera.bit_depth") && err.contains(bad.to_str().unwrap()),
+        "{err}"
+    );
+    let _ = std::fs::remove_file(bad);
+}

@@ -66,11 +66,12 @@ enum Command {
     /// Write a scenario's ground truth (DEM, rocks and slope as GeoTIFF, a hillshade PNG) and
     /// what its camera and LIDAR see at one moment (camera PNG, LIDAR points CSV) into a folder.
     Render {
-        /// Built-in scenario: demo or descent_2km.
+        /// Built-in scenario (demo, descent_2km) or a scenario file (.toml).
         #[arg(long, default_value = "demo")]
         scenario: String,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
+        /// Seed (default: the scenario's).
+        #[arg(long)]
+        seed: Option<u64>,
         /// Mission time of the camera and LIDAR frames, seconds.
         #[arg(long, default_value_t = 30.0)]
         at_time: f64,
@@ -88,15 +89,18 @@ enum Command {
     /// processes would: over iceoryx2 (`--via shm`), over gRPC (`--via grpc`), or into a
     /// JSON-lines file for `pinpoint publish` (`--via jsonl:OUT`, `-` for standard output).
     Simulate {
-        /// Built-in scenario: demo or descent_2km.
+        /// Built-in scenario (demo, descent_2km) or a scenario file (.toml; see scenarios/).
         #[arg(long, default_value = "demo")]
         scenario: String,
-        /// Seed of the world and of every sensor's noise.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// shm, grpc, or jsonl:OUT.
+        /// Seed of the world and of every sensor's noise (default: the scenario's).
         #[arg(long)]
-        via: String,
+        seed: Option<u64>,
+        /// shm, grpc, or jsonl:OUT.
+        #[arg(long, required_unless_present = "print_scenario")]
+        via: Option<String>,
+        /// Print the scenario as a TOML file (to edit and pass back with --scenario) and exit.
+        #[arg(long)]
+        print_scenario: bool,
         /// Mission time to simulate, seconds (default: the scenario's, 70 s for demo, 160 s for
         /// descent_2km).
         #[arg(long)]
@@ -368,10 +372,12 @@ fn read_frames(file: &Path) -> Result<Vec<v1::SensorFrame>, Failure> {
     Ok(frames)
 }
 
+#[allow(clippy::too_many_arguments)]
 async fn simulate(
     scenario: &str,
-    seed: u64,
-    via: &str,
+    seed: Option<u64>,
+    via: Option<&str>,
+    print_scenario: bool,
     duration_s: Option<f64>,
     fast: bool,
     server: &str,
@@ -379,7 +385,15 @@ async fn simulate(
 ) -> Result<(), Failure> {
     use pinpoint_client::simulate::{self, Pace, SimulateError, Sink};
     let config = simulate::scenario(scenario, seed).map_err(|e| fail(2, e.to_string()))?;
-    let duration_s = duration_s.unwrap_or_else(|| simulate::default_duration_s(scenario));
+    if print_scenario {
+        print!("{}", config.to_toml().map_err(|e| fail(1, e.to_string()))?);
+        return Ok(());
+    }
+    let Some(via) = via else {
+        return Err(fail(2, "--via is required (shm, grpc or jsonl:OUT)"));
+    };
+    let seed = config.seed;
+    let duration_s = duration_s.unwrap_or_else(|| simulate::default_duration_s(&config));
     let sink = match via {
         "shm" => Sink::Shm(Box::new(
             ShmPublisher::new(prefix).map_err(|e| fail(3, e.to_string()))?,
@@ -473,12 +487,25 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             scenario,
             seed,
             via,
+            print_scenario,
             duration_s,
             fast,
             realtime: _,
             server,
             prefix,
-        } => simulate(&scenario, seed, &via, duration_s, fast, &server, &prefix).await?,
+        } => {
+            simulate(
+                &scenario,
+                seed,
+                via.as_deref(),
+                print_scenario,
+                duration_s,
+                fast,
+                &server,
+                &prefix,
+            )
+            .await?
+        }
         Command::State(a) => {
             let s = PerceptionClient::connect(&a.server).await?.state().await?;
             if a.json {

@@ -56,8 +56,25 @@ impl fmt::Display for SensorKind {
 pub const MAX_SENSOR_ID_LEN: usize = 31;
 
 /// A sensor id: 1 to [`MAX_SENSOR_ID_LEN`] bytes of ASCII letters, digits, `_`, `-` or `.`.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+/// Serialises as its string; deserialising checks it.
+#[derive(
+    Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(try_from = "String", into = "String")]
 pub struct SensorId(String);
+
+impl TryFrom<String> for SensorId {
+    type Error = SensorIdError;
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        SensorId::new(&s)
+    }
+}
+
+impl From<SensorId> for String {
+    fn from(id: SensorId) -> Self {
+        id.0
+    }
+}
 
 /// Why a string is not a valid [`SensorId`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -19,7 +19,8 @@ use crate::sun::Sun;
 use crate::terrain::{Terrain, TerrainParams};
 
 /// Everything that defines a demo run. The same config gives the same frames.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DemoConfig {
     pub seed: u64,
     pub sensors: DemoSensors,

@@ -38,7 +38,8 @@ pub struct TruthState {
 }
 
 /// A point the lander passes at a given time, with zero acceleration there.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Waypoint {
     /// Mission time, s.
     pub t_s: f64,
@@ -53,7 +54,8 @@ pub struct Waypoint {
 /// at both ends with zero acceleration there (so position, velocity and acceleration stay
 /// continuous); before the first waypoint the lander is at its state, after the last it holds
 /// the last position at rest (the last waypoint's velocity is taken as zero).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DemoDescent {
     pub start_position_map_m: Vector3<f64>,
     pub start_velocity_map_m_s: Vector3<f64>,

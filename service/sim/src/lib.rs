@@ -27,6 +27,7 @@ pub mod noise;
 pub mod raycast;
 pub mod reflectance;
 pub mod rocks;
+pub mod scenario;
 pub mod scene;
 pub mod sensors;
 pub mod sun;

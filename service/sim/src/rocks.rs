@@ -20,6 +20,7 @@ use rand_chacha::ChaCha8Rng;
 
 /// The rock population.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RockParams {
     /// Total rock abundance `k`, the fraction of the area covered by rocks of any size, in
     /// (0, 0.5].

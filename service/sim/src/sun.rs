@@ -4,6 +4,7 @@ use nalgebra::{UnitVector3, Vector3};
 
 /// Where the sun stands in the map frame.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Sun {
     /// Radians from map east toward north.
     pub azimuth_rad: f64,

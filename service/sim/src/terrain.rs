@@ -44,6 +44,7 @@ pub const MAX_RIDGES: usize = 64;
 
 /// Ridges and lobate scarps, scattered in the square with random headings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RidgeParams {
     /// Symmetric ridges (wrinkle ridges).
     pub ridge_count: usize,
@@ -72,6 +73,7 @@ impl Default for RidgeParams {
 
 /// What the terrain looks like. Check with [`TerrainParams::validate`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TerrainParams {
     /// Craters, rocks, ridges and the tilt live in `[-half_extent_m, half_extent_m]^2`, m.
     pub half_extent_m: f64,

@@ -12,7 +12,8 @@ use crate::noise::gaussian;
 use crate::raycast::raycast;
 use crate::scene::Scene;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct AltimeterConfig {
     pub id: SensorId,
     pub period_ns: u64,

@@ -31,7 +31,8 @@ const SHADOW_MAX_RANGE_M: f64 = 3000.0;
 /// Shadow rays start this far above the surface along the normal, m (no self-shadowing).
 const SHADOW_RAY_OFFSET_M: f64 = 0.05;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CameraConfig {
     pub id: SensorId,
     pub period_ns: u64,
@@ -40,6 +41,7 @@ pub struct CameraConfig {
     /// Horizontal field of view, rad (square pixels: the vertical one follows from the size).
     pub horizontal_fov_rad: f64,
     /// body <- camera.
+    #[serde(with = "crate::scenario::pose_wxyz")]
     pub extrinsics: Isometry3<f64>,
     /// DN for a surface of albedo 1 lit at normal incidence.
     pub gain_dn: f64,

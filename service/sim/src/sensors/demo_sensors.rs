@@ -14,7 +14,8 @@ use crate::reflectance::Reflectance;
 const MS: u64 = 1_000_000;
 
 /// Every sensor the demo can fly; `None` leaves one out.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DemoSensors {
     pub imu: Option<ImuConfig>,
     pub doppler: Option<DopplerConfig>,

@@ -23,7 +23,8 @@ use nalgebra::Vector3;
 use crate::descent::{TruthState, gravity_map_m_s2};
 use crate::noise::gaussian_vector;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ImuConfig {
     pub id: SensorId,
     pub period_ns: u64,

@@ -17,7 +17,8 @@ use crate::noise::gaussian;
 use crate::raycast::raycast;
 use crate::scene::Scene;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LidarConfig {
     pub id: SensorId,
     pub period_ns: u64,
@@ -26,6 +27,7 @@ pub struct LidarConfig {
     pub horizontal_fov_rad: f64,
     pub vertical_fov_rad: f64,
     /// body <- sensor.
+    #[serde(with = "crate::scenario::pose_wxyz")]
     pub extrinsics: Isometry3<f64>,
     /// White noise of each range, m.
     pub range_sigma_m: f64,

@@ -19,7 +19,8 @@ use crate::noise::gaussian;
 use crate::raycast::raycast;
 use crate::scene::Scene;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LidarStripeConfig {
     pub id: SensorId,
     pub period_ns: u64,
@@ -28,6 +29,7 @@ pub struct LidarStripeConfig {
     /// Angular width of the fan, rad.
     pub fov_rad: f64,
     /// body <- sensor.
+    #[serde(with = "crate::scenario::pose_wxyz")]
     pub extrinsics: Isometry3<f64>,
     pub range_sigma_m: f64,
     pub max_range_m: f64,

@@ -8,7 +8,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::descent::TruthState;
 use crate::noise::gaussian;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct NavFixConfig {
     pub id: SensorId,
     pub period_ns: u64,

@@ -10,7 +10,8 @@ use crate::descent::TruthState;
 use crate::noise::small_rotation;
 use crate::scene::Scene;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct StarTrackerConfig {
     pub id: SensorId,
     pub period_ns: u64,

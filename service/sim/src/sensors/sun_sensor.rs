@@ -9,7 +9,8 @@ use crate::descent::TruthState;
 use crate::noise::gaussian_vector;
 use crate::scene::Scene;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SunSensorConfig {
     pub id: SensorId,
     pub period_ns: u64,
