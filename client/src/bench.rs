@@ -34,9 +34,11 @@ pub enum BenchError {
 /// - `world_1024_ms`: ground-truth layers (elevation, rocks, slope) of a 1024 x 1024 grid at
 ///   0.78 m over the `landing_site` terrain (craters, rocks, ridges), after `terrain_build_ms`
 ///   to generate that world;
-/// - `camera_1mp_ms`: a 1024 x 1024 nadir camera frame from 500 m, one thread, no cast shadows;
-///   `camera_1mp_all_cores_ms` the same on every core; with `shadows`, also
-///   `camera_1mp_shadows_ms` (one thread, cast shadows on).
+/// - `camera_1mp_ms`: a 1024 x 1024 nadir camera frame from 500 m, one thread, no cast shadows
+///   (its footprint raster included); `camera_1mp_all_cores_ms` the same on every core; with
+///   `shadows`, also `camera_1mp_shadows_ms` (one thread, cast shadows on);
+/// - `world_plus_camera_ms`: the sum of the two single-core figures, the budget of issue 3
+///   (`target_ms`, 1000).
 pub fn sim(seed: u64, runs: usize, shadows: bool) -> Result<serde_json::Value, BenchError> {
     let params = TerrainParams::landing_site();
     let mut terrain = None;
@@ -89,6 +91,8 @@ pub fn sim(seed: u64, runs: usize, shadows: bool) -> Result<serde_json::Value, B
         "world_1024_ms": world_1024_ms,
         "camera_1mp_ms": camera_1mp_ms,
         "camera_1mp_all_cores_ms": camera_1mp_all_cores_ms,
+        "world_plus_camera_ms": world_1024_ms + camera_1mp_ms,
+        "target_ms": 1000.0,
         "altitude_m": state.position_map_m.z,
     });
     if shadows {

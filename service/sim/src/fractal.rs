@@ -1,7 +1,8 @@
 //! A fractal base surface: random-phase plane waves whose amplitudes follow a power law in
 //! wavelength.
 //!
-//! Octave `i` has wavelength `lambda_0 / 2^i` (each wave jittered by a factor in 0.8..1.25) and
+//! Octave `i` has wavelength `lambda_0 / 2^i` (each wave jittered log-uniformly over the octave,
+//! by a factor in 2^-0.5..2^0.5, so the spectrum has no gaps and no lattice shows) and
 //! `m` waves in stratified random directions. A wave of wavelength `lambda` gets the amplitude
 //! `c * lambda^H`, `H` the Hurst exponent: the surface is self-affine, its height difference over
 //! a baseline `L` grows as `L^H` and its 2-D power spectrum falls as `k^-(2 + 2H)` (the model
@@ -34,14 +35,14 @@ impl Wave {
             * trig::sin(self.k_east_rad_m * east_m + self.k_north_rad_m * north_m + self.phase_rad)
     }
 
-    /// A wave of about `wavelength_m` (jittered 0.8..1.25) heading `heading_rad`.
+    /// A wave of about `wavelength_m` (jittered by 2^-0.5..2^0.5) heading `heading_rad`.
     pub fn random(
         rng: &mut ChaCha8Rng,
         wavelength_m: f64,
         heading_rad: f64,
         amplitude: f64,
     ) -> Wave {
-        let lambda = (wavelength_m * rng.random_range(0.8..1.25)).max(1e-3);
+        let lambda = (wavelength_m * rng.random_range(-0.5..0.5f64).exp2()).max(1e-3);
         let k = TAU / lambda;
         Wave {
             k_east_rad_m: k * heading_rad.cos(),

@@ -21,6 +21,7 @@ pub mod crater;
 pub mod demo_sim;
 pub mod descent;
 pub mod fractal;
+pub mod heightfield;
 pub mod io;
 pub mod mounting;
 pub mod noise;

@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use std::f64::consts::TAU;
 
 use crate::crater::{Crater, CraterField, DEPTH_TO_DIAMETER, diameter_from_uniform};
-use crate::fractal::{FractalSpec, FractalSurface, Wave};
+use crate::fractal::{FractalSpec, FractalSurface};
 use crate::rocks::{Rock, RockField, RockParams, sample_rocks};
 
 /// The RNG streams the terrain is drawn from (sensor noise uses other streams of the same
@@ -130,7 +130,7 @@ impl Default for TerrainParams {
             base_wavelength_m: 320.0,
             base_octaves: 8,
             base_hurst: 0.85,
-            waves_per_octave: 4,
+            waves_per_octave: 6,
             regional_slope_deg: 0.0,
             regional_slope_azimuth_deg: 0.0,
             ridges: RidgeParams::default(),
@@ -319,6 +319,7 @@ impl SurfaceSample {
 #[derive(Debug, Clone, Default)]
 pub struct RowScratch {
     base: Vec<(f64, f64, f64)>,
+    albedo: Vec<(f64, f64, f64)>,
     waves: Vec<[f64; 7]>,
 }
 
@@ -329,7 +330,8 @@ pub struct Terrain {
     base: FractalSurface,
     tilt: Tilt,
     ridges: Vec<Ridge>,
-    albedo: Vec<Wave>,
+    /// Unit-RMS albedo pattern.
+    albedo: FractalSurface,
     craters: CraterField,
     rocks: RockField,
     max_elevation_m: f64,
@@ -367,16 +369,20 @@ impl Terrain {
             },
         );
 
-        // Albedo: short waves (3 to 40 m), normalised so their sum stays in [-1, 1].
+        // Albedo: a fractal of its own with RMS 1/3 (clipped to [-1, 1]), 64 m down to 4 m, six
+        // directions per octave (a handful of plane waves would print a regular lattice on
+        // the images).
         let mut rng = stream(ALBEDO_STREAM);
-        let albedo_waves = 6;
-        let albedo: Vec<Wave> = (0..albedo_waves)
-            .map(|i| {
-                let wavelength = 40.0 / 1.7_f64.powi(i);
-                let heading = rng.random_range(0.0..TAU);
-                Wave::random(&mut rng, wavelength, heading, 1.0 / f64::from(albedo_waves))
-            })
-            .collect();
+        let albedo = FractalSurface::new(
+            &mut rng,
+            &FractalSpec {
+                rms_m: 1.0 / 3.0,
+                longest_wavelength_m: 64.0,
+                octaves: 5,
+                waves_per_octave: 6,
+                hurst: 0.5,
+            },
+        );
 
         let half = p.half_extent_m;
         let mut rng = stream(CRATER_STREAM);
@@ -610,10 +616,34 @@ impl Terrain {
         self.sample(east_m, north_m).normal()
     }
 
-    /// Normal albedo at (east, north): the mean with a mild, smooth variation.
+    /// Normal albedo at (east, north): the mean with a fractal variation of relative RMS
+    /// `albedo_variation / 3`, within +-`albedo_variation`, and in [0, 1].
     pub fn albedo(&self, east_m: f64, north_m: f64) -> f64 {
-        let v: f64 = self.albedo.iter().map(|w| w.at(east_m, north_m)).sum();
-        (self.params.albedo_mean * (1.0 + self.params.albedo_variation * v)).clamp(0.0, 1.0)
+        self.albedo_of(self.albedo.height_m(east_m, north_m))
+    }
+
+    fn albedo_of(&self, pattern: f64) -> f64 {
+        let pattern = pattern.clamp(-1.0, 1.0);
+        (self.params.albedo_mean * (1.0 + self.params.albedo_variation * pattern)).clamp(0.0, 1.0)
+    }
+
+    /// [`Terrain::albedo`] along a row of cells `east_m = east0_m + j * step_m`, `j` in
+    /// `0..out.len()` (agreeing to about 1e-9, as [`Terrain::sample_row`] does).
+    pub fn albedo_row(
+        &self,
+        east0_m: f64,
+        north_m: f64,
+        step_m: f64,
+        scratch: &mut RowScratch,
+        out: &mut [f64],
+    ) {
+        scratch.albedo.resize(out.len(), (0.0, 0.0, 0.0));
+        let pattern = scratch.albedo.get_mut(..out.len()).unwrap_or(&mut []);
+        self.albedo
+            .row_height_gradient(east0_m, north_m, step_m, &mut scratch.waves, pattern);
+        for (a, &(p, _, _)) in out.iter_mut().zip(pattern.iter()) {
+            *a = self.albedo_of(p);
+        }
     }
 }
 
@@ -1519,5 +1549,13 @@ mod tests {
             "{lo} {hi}"
         );
         assert!(hi - lo > 0.005, "{lo} {hi}");
+        let row = {
+            let mut out = vec![0.0; 100];
+            t.albedo_row(-3.0, 8.0, 0.5, &mut RowScratch::default(), &mut out);
+            out
+        };
+        for (j, a) in row.iter().enumerate() {
+            assert!((a - t.albedo(-3.0 + 0.5 * j as f64, 8.0)).abs() < 1e-9);
+        }
     }
 }

@@ -14,17 +14,28 @@
 //! rounding and clamping to the bit depth. Pixels that see no terrain within `max_range_m`
 //! (sky) are exactly 0. Rows are rendered in parallel (pure geometry); the noise is drawn in one
 //! serial pass, so frames are identical whatever the thread count.
+//!
+//! Speed: when every pixel sees ground, the frame is traced on a [`Heightfield`] raster of its
+//! footprint at about the pixels' ground sample distance (one analytic terrain query per cell,
+//! then exact ray / bilinear-patch intersections), which smooths detail finer than a pixel as a
+//! real camera's pixels would. Rays that leave the raster, and shadow rays once they are past
+//! its edge, go on against the analytic terrain. A view with sky is traced on the analytic
+//! terrain alone.
 
 use nalgebra::{Isometry3, Point3, UnitVector3, Vector3};
 use pinpoint_core::frame::{CameraImage, CameraIntrinsics, Pixels};
 use pinpoint_core::sensor::SensorId;
 use rand_chacha::ChaCha8Rng;
 
+use pinpoint_core::terrain::GridGeometry;
+
 use crate::descent::TruthState;
+use crate::heightfield::Heightfield;
 use crate::noise::gaussian;
 use crate::raycast::{RaycastParams, raycast, raycast_with};
 use crate::reflectance::Reflectance;
 use crate::scene::Scene;
+use crate::terrain::Terrain;
 
 /// How far a shadow ray looks toward the sun, m.
 const SHADOW_MAX_RANGE_M: f64 = 3000.0;
@@ -71,12 +82,7 @@ impl CameraConfig {
 
     /// The ray through the centre of pixel (row, col), camera frame, scaled to z = 1.
     pub fn pixel_ray(&self, row: usize, col: usize) -> Vector3<f64> {
-        let k = self.intrinsics();
-        Vector3::new(
-            (col as f64 + 0.5 - k.cx) / k.fx,
-            (row as f64 + 0.5 - k.cy) / k.fy,
-            1.0,
-        )
+        ray_through(&self.intrinsics(), row, col)
     }
 
     /// Largest pixel value of the bit depth.
@@ -84,48 +90,122 @@ impl CameraConfig {
         if self.bit_depth == 12 { 4095.0 } else { 255.0 }
     }
 
-    /// Noise-free brightness of one surface point seen from `viewer`, DN, or 0 in shadow.
-    fn shade(&self, scene: &Scene, hit: &Point3<f64>, viewer: &Point3<f64>) -> f64 {
+    /// Noise-free brightness of the surface point `hit` (upward `normal`, `albedo`) seen from
+    /// `viewer`, DN, or 0 in shadow.
+    fn shade(
+        &self,
+        scene: &Scene,
+        raster: Option<&Heightfield>,
+        hit: &Point3<f64>,
+        normal: &Vector3<f64>,
+        albedo: f64,
+        viewer: &Point3<f64>,
+    ) -> f64 {
         let sun = scene.sun.direction_map();
-        let normal = scene.terrain.normal(hit.x, hit.y);
         let to_viewer = (viewer - hit).normalize();
         let r = self
             .reflectance
-            .relative_radiance(&normal, &sun.into_inner(), &to_viewer);
+            .relative_radiance(normal, &sun.into_inner(), &to_viewer);
         if r <= 0.0 {
             return 0.0;
         }
-        if self.cast_shadows {
-            let start = hit + normal * SHADOW_RAY_OFFSET_M;
-            let params = RaycastParams {
-                min_step_m: 0.25,
-                ..RaycastParams::default()
-            };
-            if raycast_with(&scene.terrain, &start, &sun, SHADOW_MAX_RANGE_M, &params).is_some() {
-                return 0.0;
-            }
+        if self.cast_shadows && in_shadow(scene, raster, &(hit + normal * SHADOW_RAY_OFFSET_M)) {
+            return 0.0;
         }
         let scale = if self.bit_depth == 12 { 16.0 } else { 1.0 };
-        self.gain_dn * scale * scene.terrain.albedo(hit.x, hit.y) * r
+        self.gain_dn * scale * albedo * r
+    }
+
+    /// Noise-free brightness of the pixel whose ray leaves `origin` along `direction`, or None
+    /// for sky: marched on the raster where it has the hit, on the analytic terrain otherwise.
+    fn trace(
+        &self,
+        scene: &Scene,
+        raster: Option<&Heightfield>,
+        origin: &Point3<f64>,
+        direction: &UnitVector3<f64>,
+    ) -> Option<f64> {
+        if let Some(hf) = raster {
+            let hit = hf
+                .raycast(origin, direction, self.max_range_m)
+                .map(|range| origin + direction.into_inner() * range);
+            if let Some((hit, (normal, albedo))) =
+                hit.and_then(|p| Some((p, hf.normal_and_albedo(p.x, p.y)?)))
+            {
+                return Some(self.shade(scene, raster, &hit, &normal, albedo, origin));
+            }
+        }
+        let range = raycast(&scene.terrain, origin, direction, self.max_range_m)?;
+        let hit = origin + direction.into_inner() * range;
+        let normal = scene.terrain.normal(hit.x, hit.y);
+        let albedo = scene.terrain.albedo(hit.x, hit.y);
+        Some(self.shade(scene, None, &hit, &normal, albedo, origin))
     }
 
     /// Renders rows `rows` into `out` (one entry per pixel of those rows).
     fn render_rows(
         &self,
         scene: &Scene,
+        raster: Option<&Heightfield>,
         pose: &Isometry3<f64>,
         rows: std::ops::Range<usize>,
         out: &mut [Option<f64>],
     ) {
         let origin = Point3::from(pose.translation.vector);
         let rotation = pose.rotation.to_rotation_matrix();
+        let k = self.intrinsics();
         let pixels = rows.flat_map(|row| (0..self.width).map(move |col| (row, col)));
         for ((row, col), slot) in pixels.zip(out.iter_mut()) {
-            let direction = UnitVector3::new_normalize(rotation * self.pixel_ray(row, col));
-            *slot = raycast(&scene.terrain, &origin, &direction, self.max_range_m).map(|range| {
-                self.shade(scene, &(origin + direction.into_inner() * range), &origin)
-            });
+            let direction = UnitVector3::new_normalize(rotation * ray_through(&k, row, col));
+            *slot = self.trace(scene, raster, &origin, &direction);
         }
+    }
+
+    /// A raster of the terrain the frame sees, at about the finest ground sample distance of
+    /// its pixels, or None when part of the view is sky (the frame is then marched on the
+    /// analytic terrain alone). `pose` is map <- camera.
+    fn footprint_raster(
+        &self,
+        terrain: &Terrain,
+        pose: &Isometry3<f64>,
+        threads: usize,
+    ) -> Option<Heightfield> {
+        const SAMPLES: usize = 9;
+        let k = self.intrinsics();
+        let origin = Point3::from(pose.translation.vector);
+        let (mut lo, mut hi) = (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        );
+        let mut finest_m = f64::INFINITY;
+        let mut widest_tan: f64 = 0.0;
+        for i in 0..SAMPLES {
+            for j in 0..SAMPLES {
+                let u = self.width as f64 * j as f64 / (SAMPLES - 1) as f64;
+                let v = self.height as f64 * i as f64 / (SAMPLES - 1) as f64;
+                let ray = Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
+                let direction = UnitVector3::new_normalize(pose.rotation * ray);
+                let range = raycast(terrain, &origin, &direction, self.max_range_m)?;
+                let hit = origin.coords + direction.into_inner() * range;
+                lo = lo.inf(&hit);
+                hi = hi.sup(&hit);
+                // One pixel subtends about 1 / fx rad.
+                finest_m = finest_m.min(range / k.fx.max(k.fy));
+                widest_tan = widest_tan.max(direction.x.hypot(direction.y) / direction.z.abs());
+            }
+        }
+        // Rays between the samples may land a little outside their hits (relief), and the
+        // raster must hold the bilinear neighbours of every hit.
+        let cells_cap = 2.0 * (self.width * self.height) as f64;
+        let pad = (hi.z - lo.z + 2.0) * widest_tan.min(10.0);
+        let (east, north) = (hi.x - lo.x + 2.0 * pad, hi.y - lo.y + 2.0 * pad);
+        let cell_m = finest_m.max((east * north / cells_cap).sqrt()).max(1e-3);
+        let cols = (east / cell_m).ceil() as usize + 4;
+        let rows = (north / cell_m).ceil() as usize + 4;
+        let geometry =
+            GridGeometry::centred(0.5 * (lo.x + hi.x), 0.5 * (lo.y + hi.y), cell_m, rows, cols)
+                .ok()?;
+        Heightfield::from_terrain(terrain, &geometry, threads).ok()
     }
 
     /// Noise-free brightness of every pixel, DN (unclamped), row-major; None for sky. Uses
@@ -140,8 +220,9 @@ impl CameraConfig {
         // map <- camera.
         let pose =
             Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * self.extrinsics;
-        let mut out = vec![None; self.width * self.height];
         let threads = threads.clamp(1, 16);
+        let raster = self.footprint_raster(&scene.terrain, &pose, threads);
+        let mut out = vec![None; self.width * self.height];
         let rows_per_chunk = self.height.div_ceil(threads).max(1);
         std::thread::scope(|s| {
             for (i, chunk) in out
@@ -150,8 +231,8 @@ impl CameraConfig {
             {
                 let first = i * rows_per_chunk;
                 let rows = first..(first + rows_per_chunk).min(self.height);
-                let pose = &pose;
-                s.spawn(move || self.render_rows(scene, pose, rows, chunk));
+                let (pose, raster) = (&pose, raster.as_ref());
+                s.spawn(move || self.render_rows(scene, raster, pose, rows, chunk));
             }
         });
         out
@@ -185,6 +266,46 @@ impl CameraConfig {
             extrinsics: self.extrinsics,
         }
     }
+}
+
+/// The ray through the centre of pixel (row, col), camera frame, scaled to z = 1.
+fn ray_through(k: &CameraIntrinsics, row: usize, col: usize) -> Vector3<f64> {
+    Vector3::new(
+        (col as f64 + 0.5 - k.cx) / k.fx,
+        (row as f64 + 0.5 - k.cy) / k.fy,
+        1.0,
+    )
+}
+
+/// Whether the terrain hides the sun from `start` (a point just above the surface): marched on
+/// the raster while the ray is over it and could still meet it, then on the analytic terrain.
+fn in_shadow(scene: &Scene, raster: Option<&Heightfield>, start: &Point3<f64>) -> bool {
+    let sun = scene.sun.direction_map();
+    let mut from = *start;
+    if let Some(hf) = raster {
+        if hf.raycast(start, &sun, SHADOW_MAX_RANGE_M).is_some() {
+            return true;
+        }
+        let exit_m = hf.exit_range_m(start, &sun);
+        let above_raster_m = if sun.z > 0.0 {
+            ((hf.max_elevation_m() - start.z) / sun.z).max(0.0)
+        } else {
+            f64::INFINITY
+        };
+        if above_raster_m <= exit_m {
+            return false;
+        }
+        from = start + sun.into_inner() * exit_m;
+        // Where the raster ends the ray is above it; below the true surface is in shadow.
+        if from.z <= scene.terrain.elevation_m(from.x, from.y) {
+            return true;
+        }
+    }
+    let params = RaycastParams {
+        min_step_m: 0.25,
+        ..RaycastParams::default()
+    };
+    raycast_with(&scene.terrain, &from, &sun, SHADOW_MAX_RANGE_M, &params).is_some()
 }
 
 #[cfg(test)]
@@ -468,8 +589,79 @@ mod tests {
         let whole = cfg.render(&scene, &truth);
         let pose =
             Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * cfg.extrinsics;
+        let raster = cfg.footprint_raster(&scene.terrain, &pose, 2);
+        assert!(
+            raster.is_some(),
+            "a nadir view of the ground is rendered on a raster"
+        );
         let mut rows = vec![None; cfg.width * 7];
-        cfg.render_rows(&scene, &pose, 100..107, &mut rows);
+        cfg.render_rows(&scene, raster.as_ref(), &pose, 100..107, &mut rows);
         assert_eq!(&whole[100 * cfg.width..107 * cfg.width], &rows[..]);
+        assert_eq!(
+            cfg.render_on(&scene, &truth, 1),
+            cfg.render_on(&scene, &truth, 3)
+        );
+    }
+
+    #[test]
+    fn the_raster_render_matches_the_analytic_one() {
+        let scene = Scene {
+            terrain: Terrain::new(5, TerrainParams::landing_site()),
+            sun: Sun {
+                azimuth_rad: 120.0_f64.to_radians(),
+                elevation_rad: 25.0_f64.to_radians(),
+            },
+        };
+        // Near the end of the demo descent, some 40 m up: pixels of about 6 cm.
+        let truth = DemoDescent::default().truth(50_000_000_000);
+        for shadows in [false, true] {
+            let cfg = CameraConfig {
+                width: 160,
+                height: 120,
+                cast_shadows: shadows,
+                ..config()
+            };
+            let pose =
+                Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * cfg.extrinsics;
+            let fast = cfg.render(&scene, &truth);
+            let mut exact = vec![None; cfg.width * cfg.height];
+            cfg.render_rows(&scene, None, &pose, 0..cfg.height, &mut exact);
+            let (w, h) = (cfg.width, cfg.height);
+            let value = |img: &[Option<f64>], i: usize| {
+                img[i].unwrap_or_else(|| panic!("a nadir view has no sky"))
+            };
+            // Pixel by pixel the analytic render point-samples detail finer than a pixel (it
+            // aliases); the raster smooths it. Compared over 4 x 4 blocks, as a slightly
+            // defocused camera would see them, the two agree.
+            const B: usize = 4;
+            let (mut sum_diff, mut sum_exact, mut blocks) = (0.0, 0.0, 0usize);
+            for by in 0..h / B {
+                for bx in 0..w / B {
+                    let mut d = 0.0;
+                    let mut e = 0.0;
+                    for y in by * B..(by + 1) * B {
+                        for x in bx * B..(bx + 1) * B {
+                            d += value(&fast, y * w + x) - value(&exact, y * w + x);
+                            e += value(&exact, y * w + x);
+                        }
+                    }
+                    sum_diff += (d / (B * B) as f64).abs();
+                    sum_exact += e / (B * B) as f64;
+                    blocks += 1;
+                }
+            }
+            let mean_abs_dn = sum_diff / blocks as f64;
+            let mean_dn = sum_exact / blocks as f64;
+            let dark = |img: &[Option<f64>]| (0..w * h).filter(|&i| value(img, i) == 0.0).count();
+            let (dark_fast, dark_exact) = (dark(&fast), dark(&exact));
+            assert!(
+                mean_abs_dn < 0.05 * mean_dn,
+                "shadows {shadows}: mean |diff| {mean_abs_dn} DN over 4x4 blocks of a {mean_dn} DN scene"
+            );
+            assert!(
+                (dark_fast as f64 - dark_exact as f64).abs() < 0.02 * (w * h) as f64,
+                "shadows {shadows}: {dark_fast} vs {dark_exact} dark pixels"
+            );
+        }
     }
 }
