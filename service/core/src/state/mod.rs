@@ -5,8 +5,15 @@
 //! - [`latest`]: the baseline stage: the newest measurement of each sensor, passed through
 //!   unfiltered, and per-sensor health.
 
+pub mod altimeter;
+pub mod attitude;
+pub mod doppler;
+pub mod gravity;
 pub mod lander;
 pub mod latest;
+pub mod nav;
+pub mod slope;
+pub mod ttc;
 
 pub use lander::{
     AttitudeEstimate, Estimate, HealthStatus, LanderState, ScalarEstimate, SensorHealth,
