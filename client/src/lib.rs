@@ -3,13 +3,16 @@
 //! - [`PerceptionClient`]: typed gRPC queries and streams (the guidance computer's view).
 //! - [`GrpcPublisher`]: send frames over the gRPC `Ingest` service.
 //! - [`ShmPublisher`]: send frames over iceoryx2 shared memory, as the acquisition processes do.
-//! - [`simulate`]: fly a simulated descent into any of those (or a JSON-lines file).
+//! - [`simulate`]: fly a simulated descent into any of those (or a JSON-lines or MCAP file).
+//! - [`mcap_log`]: sensor frames in an MCAP file (written by `simulate`, read by `publish`).
 //!
 //! The `pinpoint` CLI (src/bin/pinpoint.rs) is built on these.
 
 pub mod bench;
+pub mod bench_state;
 mod error;
 mod grpc;
+pub mod mcap_log;
 pub mod render;
 mod shm_publisher;
 pub mod simulate;

@@ -1,5 +1,5 @@
 //! `pinpoint simulate`: fly a simulated descent and publish its frames the way acquisition
-//! processes do (iceoryx2 or gRPC), or write them as JSON lines for `pinpoint publish`.
+//! processes do (iceoryx2 or gRPC), or record them (JSON lines or MCAP) for `pinpoint publish`.
 
 use std::io::Write;
 use std::time::{Duration, Instant};
@@ -8,6 +8,7 @@ use pinpoint_proto::convert::to_wire::frame_to_wire;
 use pinpoint_proto::{json, v1};
 use pinpoint_sim::{DemoConfig, DemoSim};
 
+use crate::mcap_log::{McapLog, McapLogError};
 use crate::{ClientError, GrpcPublisher, ShmPublisher};
 
 /// The built-in scenarios: `demo` (500 m to a 30 m hover in 60 s, the `pinpointd --demo`
@@ -20,6 +21,9 @@ pub enum Sink {
     Shm(Box<ShmPublisher>),
     Grpc(GrpcPublisher),
     Jsonl(Box<dyn Write>),
+    /// An MCAP file (one channel per sensor; see [`crate::mcap_log`]), finished at the end of
+    /// the run.
+    Mcap(Box<McapLog>),
 }
 
 impl std::fmt::Debug for Sink {
@@ -28,6 +32,7 @@ impl std::fmt::Debug for Sink {
             Sink::Shm(p) => write!(f, "Sink::Shm(prefix {:?})", p.prefix()),
             Sink::Grpc(_) => f.write_str("Sink::Grpc"),
             Sink::Jsonl(_) => f.write_str("Sink::Jsonl"),
+            Sink::Mcap(log) => write!(f, "Sink::Mcap({log:?})"),
         }
     }
 }
@@ -70,6 +75,8 @@ pub enum SimulateError {
     Write(#[from] std::io::Error),
     #[error("cannot encode a frame as JSON: {0}")]
     Json(#[from] json::JsonError),
+    #[error(transparent)]
+    Mcap(#[from] McapLogError),
 }
 
 /// The scenario's configuration: a built-in name, or a scenario file (TOML, see
@@ -164,6 +171,7 @@ pub async fn run(
                     let line = json::to_json("pinpoint.v1.SensorFrame", &wire)?;
                     writeln!(w, "{line}")?;
                 }
+                Sink::Mcap(log) => log.write(&wire)?,
             }
         }
         if t_ns >= end_ns {
@@ -180,9 +188,12 @@ pub async fn run(
             Err(e) => return Err(SimulateError::Write(std::io::Error::other(e.to_string()))),
         }
     }
-    match &mut sink {
+    match sink {
         Sink::Shm(p) => p.linger(Duration::from_millis(100)),
-        Sink::Jsonl(w) => w.flush()?,
+        Sink::Jsonl(mut w) => w.flush()?,
+        Sink::Mcap(log) => {
+            log.finish()?;
+        }
         Sink::Grpc(_) => {}
     }
     report.sim_time_s = t_ns as f64 * 1e-9;

@@ -213,7 +213,10 @@ async fn simulate_into_a_file_then_publish_it_and_simulate_over_grpc() {
     );
     let (code, _, err) = pinpoint(&["simulate", "--via", "carrier-pigeon"]);
     assert_eq!(code, 2);
-    assert!(err.contains("expected shm, grpc or jsonl:OUT"), "{err}");
+    assert!(
+        err.contains("expected shm, grpc, jsonl:OUT or mcap:OUT"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(dir);
     drop(pd);
 }

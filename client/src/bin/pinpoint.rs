@@ -44,6 +44,23 @@ enum Via {
 
 #[derive(Debug, Subcommand)]
 enum BenchCommand {
+    /// The state estimator on seeded simulated descents against ground truth: velocity,
+    /// altitude and attitude errors (1 sigma), behaviour through a 30 s star tracker outage,
+    /// NEES consistency and cost. Prints JSON. Build with --release for real figures.
+    State {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Seeded descents (seed, seed + 1, ...).
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+        /// Also write each run's IMU, star and sun events, truth and our attitude here (the
+        /// input of scripts/compare_state_peer.py).
+        #[arg(long)]
+        log_dir: Option<PathBuf>,
+        /// Print JSON (the only format; accepted for symmetry with the other commands).
+        #[arg(long)]
+        json: bool,
+    },
     /// The simulator: a 1024^2 ground-truth world and a 1-megapixel camera frame, one core.
     /// Prints JSON (world_1024_ms, camera_1mp_ms, ...). Build with --release for real figures.
     Sim {
@@ -86,8 +103,10 @@ enum Command {
     #[command(subcommand)]
     Bench(BenchCommand),
     /// Fly a simulated descent (pinpoint-sim) and publish every frame as the acquisition
-    /// processes would: over iceoryx2 (`--via shm`), over gRPC (`--via grpc`), or into a
-    /// JSON-lines file for `pinpoint publish` (`--via jsonl:OUT`, `-` for standard output).
+    /// processes would: over iceoryx2 (`--via shm`), over gRPC (`--via grpc`), into a
+    /// JSON-lines file for `pinpoint publish` (`--via jsonl:OUT`, `-` for standard output), or
+    /// into an MCAP file (`--via mcap:OUT`: one protobuf channel per sensor, topic
+    /// /pinpoint/v1/<sensor id>; Foxglove Studio opens it, `pinpoint publish` replays it).
     Simulate {
         /// Built-in scenario (demo, descent_2km) or a scenario file (.toml; see scenarios/).
         #[arg(long, default_value = "demo")]
@@ -95,7 +114,7 @@ enum Command {
         /// Seed of the world and of every sensor's noise (default: the scenario's).
         #[arg(long)]
         seed: Option<u64>,
-        /// shm, grpc, or jsonl:OUT.
+        /// shm, grpc, jsonl:OUT (- for standard output) or mcap:OUT (a file).
         #[arg(long, required_unless_present = "print_scenario")]
         via: Option<String>,
         /// Print the scenario as a TOML file (to edit and pass back with --scenario) and exit.
@@ -143,10 +162,12 @@ enum Command {
         count: Option<u64>,
     },
     /// Publish frames from a JSON-lines file: one pinpoint.v1.SensorFrame per line in protobuf's
-    /// canonical JSON mapping (blank lines are skipped). Every line is parsed before anything is
-    /// sent; a line that does not parse is reported with its number.
+    /// canonical JSON mapping (blank lines are skipped), or from an MCAP file (a .mcap name or
+    /// the MCAP magic bytes; as `pinpoint simulate --via mcap:OUT` writes: every message on a
+    /// pinpoint.v1.SensorFrame channel, in file order). Every frame is read before anything is
+    /// sent; a line or message that does not parse is reported with its number.
     Publish {
-        /// The file, or - for standard input.
+        /// The file (JSON lines or .mcap), or - for standard input.
         file: PathBuf,
         /// Transport.
         #[arg(long, value_enum)]
@@ -340,14 +361,30 @@ fn print_summary(s: &v1::IngestSummary) {
     }
 }
 
+/// The frames of a JSON-lines or MCAP file (a `.mcap` name or the MCAP magic bytes).
 fn read_frames(file: &Path) -> Result<Vec<v1::SensorFrame>, Failure> {
     let name = file.display().to_string();
-    let text = if name == "-" {
-        std::io::read_to_string(std::io::stdin())
-            .map_err(|e| fail(2, format!("cannot read standard input: {e}")))?
+    let bytes = if name == "-" {
+        let mut bytes = Vec::new();
+        std::io::Read::read_to_end(&mut std::io::stdin(), &mut bytes)
+            .map_err(|e| fail(2, format!("cannot read standard input: {e}")))?;
+        bytes
     } else {
-        std::fs::read_to_string(file).map_err(|e| fail(2, format!("cannot read {name}: {e}")))?
+        std::fs::read(file).map_err(|e| fail(2, format!("cannot read {name}: {e}")))?
     };
+    let mcap_name = file
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"));
+    if mcap_name || pinpoint_client::mcap_log::is_mcap(&bytes) {
+        return pinpoint_client::mcap_log::read_frames(&bytes)
+            .map_err(|e| fail(2, format!("{name}: {e}\nnothing was sent")));
+    }
+    let text = String::from_utf8(bytes).map_err(|e| {
+        fail(
+            2,
+            format!("{name}: neither JSON lines (not UTF-8: {e}) nor an MCAP file"),
+        )
+    })?;
     let mut frames = Vec::new();
     let mut errors = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -383,6 +420,7 @@ async fn simulate(
     server: &str,
     prefix: &str,
 ) -> Result<(), Failure> {
+    use pinpoint_client::mcap_log::{McapLog, WriteSeek};
     use pinpoint_client::simulate::{self, Pace, SimulateError, Sink};
     let config = simulate::scenario(scenario, seed).map_err(|e| fail(2, e.to_string()))?;
     if print_scenario {
@@ -390,7 +428,10 @@ async fn simulate(
         return Ok(());
     }
     let Some(via) = via else {
-        return Err(fail(2, "--via is required (shm, grpc or jsonl:OUT)"));
+        return Err(fail(
+            2,
+            "--via is required (shm, grpc, jsonl:OUT or mcap:OUT)",
+        ));
     };
     let seed = config.seed;
     let duration_s = duration_s.unwrap_or_else(|| simulate::default_duration_s(&config));
@@ -400,15 +441,30 @@ async fn simulate(
         )),
         "grpc" => Sink::Grpc(GrpcPublisher::connect(server).await?),
         "jsonl:-" => Sink::Jsonl(Box::new(std::io::BufWriter::new(std::io::stdout()))),
-        other => match other.strip_prefix("jsonl:") {
-            Some(path) if !path.is_empty() => Sink::Jsonl(Box::new(std::io::BufWriter::new(
+        "mcap:-" => {
+            return Err(fail(
+                2,
+                "--via mcap:-: an MCAP file cannot go to standard output (its writer seeks back \
+                 to finish it); give a file path, e.g. --via mcap:descent.mcap",
+            ));
+        }
+        other => match (other.strip_prefix("jsonl:"), other.strip_prefix("mcap:")) {
+            (Some(path), _) if !path.is_empty() => Sink::Jsonl(Box::new(std::io::BufWriter::new(
                 std::fs::File::create(path)
                     .map_err(|e| fail(2, format!("cannot create {path}: {e}")))?,
             ))),
+            (_, Some(path)) if !path.is_empty() => {
+                let file = std::fs::File::create(path)
+                    .map_err(|e| fail(2, format!("cannot create {path}: {e}")))?;
+                let out: Box<dyn WriteSeek> = Box::new(std::io::BufWriter::new(file));
+                Sink::Mcap(Box::new(
+                    McapLog::new(out).map_err(|e| fail(1, format!("{path}: {e}")))?,
+                ))
+            }
             _ => {
                 return Err(fail(
                     2,
-                    format!("--via {other:?}: expected shm, grpc or jsonl:OUT"),
+                    format!("--via {other:?}: expected shm, grpc, jsonl:OUT or mcap:OUT"),
                 ));
             }
         },
@@ -472,6 +528,16 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             for line in written {
                 println!("{line}");
             }
+        }
+        Command::Bench(BenchCommand::State {
+            seed,
+            runs,
+            log_dir,
+            json: _,
+        }) => {
+            let figures = pinpoint_client::bench_state::state(seed, runs, log_dir.as_deref())
+                .map_err(|e| fail(1, e.to_string()))?;
+            println!("{figures}");
         }
         Command::Bench(BenchCommand::Sim {
             seed,

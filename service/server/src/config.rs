@@ -19,6 +19,7 @@ pub struct Config {
     pub ingest: IngestConfig,
     pub pipeline: PipelineConfig,
     pub dem: DemConfig,
+    pub state: StateConfig,
     /// The sensors frames are accepted from. Frames from any other id are rejected.
     pub sensors: Vec<SensorConfig>,
 }
@@ -51,6 +52,35 @@ pub struct IngestConfig {
 pub struct PipelineConfig {
     /// Most snapshots published per second (queries read the newest).
     pub snapshot_max_rate_hz: f64,
+}
+
+/// Sensor noise and the sun, for the state estimator (the filters' IMU models are those of
+/// `pinpoint_core::state::EstimatorConfig::default`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StateConfig {
+    /// Sun azimuth, degrees from map east toward north.
+    pub sun_azimuth_deg: f64,
+    /// Sun elevation above the map east-north plane, degrees.
+    pub sun_elevation_deg: f64,
+    /// 1-sigma of the sun sensor, rad.
+    pub sun_sensor_sigma_rad: f64,
+    /// 1-sigma of one Doppler shift, Hz.
+    pub doppler_shift_sigma_hz: f64,
+    /// 1-sigma of one altimeter slant range, m.
+    pub altimeter_range_sigma_m: f64,
+}
+
+impl Default for StateConfig {
+    fn default() -> Self {
+        StateConfig {
+            sun_azimuth_deg: 120.0,
+            sun_elevation_deg: 8.0,
+            sun_sensor_sigma_rad: 2e-4,
+            doppler_shift_sigma_hz: 5.0,
+            altimeter_range_sigma_m: 0.05,
+        }
+    }
 }
 
 /// The grid of the rolling DEM, centred on a map point.
@@ -129,6 +159,7 @@ impl Default for Config {
             ingest: IngestConfig::default(),
             pipeline: PipelineConfig::default(),
             dem: DemConfig::default(),
+            state: StateConfig::default(),
             sensors: vec![
                 sensor("imu0", SensorKind::Imu, 0.1),
                 sensor("doppler0", SensorKind::Doppler, 0.5),
@@ -157,6 +188,8 @@ pub enum ConfigError {
     Parse { path: String, detail: String },
     #[error("config: {0}")]
     Invalid(String),
+    #[error("config [state]: {0}")]
+    State(String),
 }
 
 impl Config {
@@ -206,6 +239,32 @@ impl Config {
             return bad("pipeline.snapshot_max_rate_hz must be > 0".into());
         }
         self.dem_geometry()?;
+        let st = &self.state;
+        for (field, value) in [
+            ("sun_azimuth_deg", st.sun_azimuth_deg),
+            ("sun_elevation_deg", st.sun_elevation_deg),
+        ] {
+            if !value.is_finite() {
+                return bad(format!(
+                    "state.{field} must be a finite number, got {value}"
+                ));
+            }
+        }
+        if !(-90.0..=90.0).contains(&st.sun_elevation_deg) {
+            return bad(format!(
+                "state.sun_elevation_deg must be in [-90, 90], got {}",
+                st.sun_elevation_deg
+            ));
+        }
+        for (field, value) in [
+            ("sun_sensor_sigma_rad", st.sun_sensor_sigma_rad),
+            ("doppler_shift_sigma_hz", st.doppler_shift_sigma_hz),
+            ("altimeter_range_sigma_m", st.altimeter_range_sigma_m),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return bad(format!("state.{field} must be finite and > 0, got {value}"));
+            }
+        }
         let mut seen = std::collections::BTreeSet::new();
         for (i, s) in self.sensors.iter().enumerate() {
             SensorId::new(&s.id)
@@ -218,6 +277,24 @@ impl Config {
             }
         }
         Ok(())
+    }
+
+    /// The state estimator's configuration: the defaults with `[state]` applied.
+    pub fn estimator_config(&self) -> pinpoint_core::state::EstimatorConfig {
+        let s = &self.state;
+        let (se, ce) = s.sun_elevation_deg.to_radians().sin_cos();
+        let (sa, ca) = s.sun_azimuth_deg.to_radians().sin_cos();
+        pinpoint_core::state::EstimatorConfig {
+            sun_direction_map: nalgebra::UnitVector3::new_normalize(nalgebra::Vector3::new(
+                ce * ca,
+                ce * sa,
+                se,
+            )),
+            sun_sensor_sigma_rad: s.sun_sensor_sigma_rad,
+            doppler_shift_sigma_hz: s.doppler_shift_sigma_hz,
+            altimeter_range_sigma_m: s.altimeter_range_sigma_m,
+            ..Default::default()
+        }
     }
 
     pub fn dem_geometry(&self) -> Result<GridGeometry, ConfigError> {

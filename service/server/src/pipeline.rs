@@ -2,8 +2,9 @@
 //! publishes an `Arc<Snapshot>` on a watch channel, at most `snapshot_max_rate_hz` times a
 //! second.
 //!
-//! Stages in this build: [`LatestMeasurements`] (raw state and sensor health) and
-//! [`CellMeanDem`] (LIDAR returns placed with the newest pose, averaged per cell).
+//! Stages in this build: [`StateEstimator`] (attitude and navigation filters, Doppler, altimeter,
+//! gravity, slope and time to contact, with sensor health) and [`CellMeanDem`] (LIDAR returns
+//! placed with the estimator's filtered pose, averaged per cell).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -14,7 +15,7 @@ use nalgebra::Point3;
 use tokio::sync::watch;
 
 use pinpoint_core::frame::{Frame, Payload};
-use pinpoint_core::state::{LatestMeasurements, Unavailable};
+use pinpoint_core::state::{StateEstimator, Unavailable};
 use pinpoint_core::terrain::CellMeanDem;
 
 use crate::config::Config;
@@ -24,7 +25,7 @@ use crate::snapshot::Snapshot;
 /// The stage owners.
 #[derive(Debug)]
 pub struct Stages {
-    latest: LatestMeasurements,
+    estimator: StateEstimator,
     dem: CellMeanDem,
     dem_dirty: bool,
     frames_processed: u64,
@@ -35,7 +36,8 @@ pub struct Stages {
 impl Stages {
     pub fn new(config: &Config) -> Result<Self, crate::config::ConfigError> {
         Ok(Stages {
-            latest: LatestMeasurements::new(config.sensor_specs()),
+            estimator: StateEstimator::new(config.estimator_config(), config.sensor_specs())
+                .map_err(|e| crate::config::ConfigError::State(e.to_string()))?,
             dem: CellMeanDem::new(config.dem_geometry()?),
             dem_dirty: false,
             frames_processed: 0,
@@ -47,9 +49,9 @@ impl Stages {
     /// Feeds one frame to the stages that use it.
     pub fn process(&mut self, frame: &Frame) {
         self.frames_processed += 1;
-        self.latest.update(frame);
+        self.estimator.process(frame);
         if let Payload::Lidar(scan) = &frame.payload {
-            match self.latest.pose_body_to_map() {
+            match self.estimator.pose_body_to_map() {
                 Ok(body_to_map) => {
                     let sensor_to_map = body_to_map * scan.extrinsics;
                     let points: Vec<Point3<f64>> = scan
@@ -88,7 +90,7 @@ impl Stages {
         };
         Snapshot {
             seq: previous.seq + 1,
-            state: self.latest.state(),
+            state: self.estimator.state(),
             dem,
             frames_processed: self.frames_processed,
             lidar_frames_unplaced: self.lidar_frames_unplaced,
@@ -96,7 +98,7 @@ impl Stages {
     }
 
     pub fn initial_snapshot(&self) -> Snapshot {
-        Snapshot::initial(self.latest.state())
+        Snapshot::initial(self.estimator.state())
     }
 }
 

@@ -234,7 +234,10 @@ impl Heightfield {
             t1 = t1.min((top - origin.z) / ray.dz);
         }
         // Also rejects NaN.
-        if t0.partial_cmp(&t1).is_none_or(|o| o == std::cmp::Ordering::Greater) {
+        if t0
+            .partial_cmp(&t1)
+            .is_none_or(|o| o == std::cmp::Ordering::Greater)
+        {
             return None;
         }
         let (tile_rows, tile_cols) = (

@@ -8,6 +8,7 @@
 pub mod altimeter;
 pub mod attitude;
 pub mod doppler;
+pub mod estimator;
 pub mod gravity;
 pub mod lander;
 pub mod latest;
@@ -15,6 +16,7 @@ pub mod nav;
 pub mod slope;
 pub mod ttc;
 
+pub use estimator::{EstimatorConfig, EstimatorConfigError, StateEstimator};
 pub use lander::{
     AttitudeEstimate, Estimate, HealthStatus, LanderState, ScalarEstimate, SensorHealth,
     SlopeEstimate, Unavailable, VectorEstimate,

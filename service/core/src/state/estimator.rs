@@ -1,0 +1,622 @@
+//! The state estimator stage: validated frames in, [`LanderState`] out.
+//!
+//! It owns the two filters and the measurement models and decides what feeds what:
+//!
+//! - IMU: propagates the attitude filter ([`AttitudeFilter`]) with the gyro and the navigation
+//!   filter ([`NavFilter`]) with the specific force, both over the interval since the previous
+//!   sample with the mean of its two end samples; gravity is the lunar point mass at the
+//!   filter's position (at the map origin until a position is known).
+//! - Star tracker: attitude update (the first fix initialises the filter). Sun sensor: vector
+//!   update against the configured sun direction in the map frame.
+//! - Doppler: a velocity solution ([`doppler::solve_epoch`]) with the navigation filter's
+//!   prediction as prior (so a faulty beam can be singled out even with three beams), then a
+//!   body-frame velocity update; the first solution initialises the velocity.
+//! - Altimeter: the slant range becomes the height above the ground along gravity; with a DEM
+//!   (see [`StateEstimator::process_with_dem`]) the height above the DEM cell under the
+//!   lander, which also updates the navigation filter's vertical position.
+//! - Navigation fix: position update (the first one initialises the position).
+//! - LIDAR: a range image gives the ground slope by a plane fit; point scans are the seed
+//!   paper's stripes, and the newest two from different sensors give the slope by the two-line
+//!   method. Both need the pose.
+//!
+//! Frames are taken in time order (the pipeline drains its queues that way); an update at time
+//! `t` applies to the state of the newest IMU sample, at most one IMU period older.
+//!
+//! Health: staleness comes from [`LatestMeasurements`]; on top of it each sensor's newest frame
+//! may have made it degraded (a gated update, an excluded beam, no redundancy) or failed (a
+//! rejected measurement), with the reason.
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitVector3, Vector3};
+
+use super::altimeter::{self, AltimeterLimits, SlantRange};
+use super::attitude::{AttitudeFilter, AttitudeFilterConfig, UpdateOutcome};
+use super::doppler::{self, DopplerSolverConfig, SolutionStatus, VelocityPrior};
+use super::gravity;
+use super::lander::{
+    Estimate, HealthStatus, LanderState, ScalarEstimate, SensorHealth, SlopeEstimate, Unavailable,
+    VectorEstimate,
+};
+use super::latest::{LatestMeasurements, SensorSpec};
+use super::nav::{NavFilter, NavFilterConfig};
+use super::slope::{self, FitConfig};
+use super::ttc::{self, TtcConfig};
+use crate::frame::{Frame, ImuSample, LidarData, LidarScan, Payload};
+use crate::sensor::SensorId;
+
+/// The noise of the sensors and the tuning of the estimators.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimatorConfig {
+    pub attitude: AttitudeFilterConfig,
+    pub nav: NavFilterConfig,
+    /// Per-axis white noise of one gyro sample, rad/s (for the angular-rate sigma).
+    pub gyro_sigma_rad_s: f64,
+    pub doppler: DopplerSolverConfig,
+    /// 1-sigma of one Doppler shift, Hz.
+    pub doppler_shift_sigma_hz: f64,
+    /// 1-sigma of one altimeter slant range, m.
+    pub altimeter_range_sigma_m: f64,
+    pub altimeter: AltimeterLimits,
+    /// 1-sigma of the sun sensor, rad.
+    pub sun_sensor_sigma_rad: f64,
+    /// Unit vector toward the sun, map frame (from the ephemeris at the mission time).
+    pub sun_direction_map: UnitVector3<f64>,
+    pub slope_fit: FitConfig,
+    /// Two stripes further apart in time than this are not paired, ns.
+    pub stripe_pair_max_gap_ns: u64,
+    pub ttc: TtcConfig,
+}
+
+impl Default for EstimatorConfig {
+    /// Matched to the simulator's default sensor suite and sun (azimuth 120 deg, elevation
+    /// 8 deg).
+    fn default() -> Self {
+        let (se, ce) = 8.0_f64.to_radians().sin_cos();
+        let (sa, ca) = 120.0_f64.to_radians().sin_cos();
+        let mut attitude = AttitudeFilterConfig::default();
+        attitude.gyro_arw_rad_sqrt_s *= 1.5;
+        EstimatorConfig {
+            attitude,
+            nav: NavFilterConfig::default(),
+            gyro_sigma_rad_s: 1e-4,
+            doppler: DopplerSolverConfig::default(),
+            doppler_shift_sigma_hz: 5.0,
+            altimeter_range_sigma_m: 0.05,
+            altimeter: AltimeterLimits::default(),
+            sun_sensor_sigma_rad: 2e-4,
+            sun_direction_map: UnitVector3::new_normalize(Vector3::new(ce * ca, ce * sa, se)),
+            slope_fit: FitConfig::default(),
+            stripe_pair_max_gap_ns: 250_000_000,
+            ttc: TtcConfig::default(),
+        }
+    }
+}
+
+/// Why an estimator cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EstimatorConfigError {
+    #[error("attitude filter: {0}")]
+    Attitude(#[from] super::attitude::ConfigError),
+    #[error("navigation filter: {0}")]
+    Nav(#[from] super::nav::NavConfigError),
+    #[error("{field} must be finite and positive, got {value}")]
+    NotPositive { field: &'static str, value: f64 },
+}
+
+/// What the newest frame of a sensor did to its health (on top of staleness).
+#[derive(Debug, Clone, PartialEq)]
+struct Finding {
+    t_ns: u64,
+    status: HealthStatus,
+    reason: String,
+}
+
+/// An altitude measurement, kept to be carried forward with the vertical velocity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct AltitudeFix {
+    t_ns: u64,
+    height_m: f64,
+    sigma_m: f64,
+    source: &'static str,
+}
+
+/// The stage: filters, the newest derived measurements, and sensor findings.
+#[derive(Debug, Clone)]
+pub struct StateEstimator {
+    config: EstimatorConfig,
+    attitude: AttitudeFilter,
+    nav: NavFilter,
+    latest: LatestMeasurements,
+    last_imu: Option<(u64, ImuSample)>,
+    altitude: Option<AltitudeFix>,
+    slope: Option<(u64, SlopeEstimate)>,
+    stripes: BTreeMap<SensorId, (u64, Vec<Vector3<f64>>)>,
+    findings: BTreeMap<SensorId, Finding>,
+}
+
+impl StateEstimator {
+    pub fn new(
+        config: EstimatorConfig,
+        sensors: Vec<SensorSpec>,
+    ) -> Result<Self, EstimatorConfigError> {
+        for (field, value) in [
+            ("gyro_sigma_rad_s", config.gyro_sigma_rad_s),
+            ("doppler_shift_sigma_hz", config.doppler_shift_sigma_hz),
+            ("altimeter_range_sigma_m", config.altimeter_range_sigma_m),
+            ("sun_sensor_sigma_rad", config.sun_sensor_sigma_rad),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(EstimatorConfigError::NotPositive { field, value });
+            }
+        }
+        Ok(StateEstimator {
+            attitude: AttitudeFilter::new(config.attitude.clone())?,
+            nav: NavFilter::new(config.nav.clone())?,
+            config,
+            latest: LatestMeasurements::new(sensors),
+            last_imu: None,
+            altitude: None,
+            slope: None,
+            stripes: BTreeMap::new(),
+            findings: BTreeMap::new(),
+        })
+    }
+
+    pub fn attitude_filter(&self) -> &AttitudeFilter {
+        &self.attitude
+    }
+
+    pub fn nav_filter(&self) -> &NavFilter {
+        &self.nav
+    }
+
+    /// Takes one frame, without a DEM.
+    pub fn process(&mut self, frame: &Frame) {
+        self.process_with_dem(frame, &|_, _| None);
+    }
+
+    /// Takes one frame; `dem(east_m, north_m)` gives the fused terrain elevation where there is
+    /// one (used by the altimeter).
+    pub fn process_with_dem(&mut self, frame: &Frame, dem: &dyn Fn(f64, f64) -> Option<f64>) {
+        let t = frame.header.t_ns;
+        let id = &frame.header.sensor_id;
+        self.latest.update(frame);
+        let finding = match &frame.payload {
+            Payload::Imu(sample) => self.imu(t, sample),
+            Payload::StarTracker(fix) => {
+                let outcome = self
+                    .attitude
+                    .update_star_tracker(&fix.attitude, fix.sigma_rad);
+                outcome_finding(outcome.map_err(|e| e.to_string()), "star fix")
+            }
+            Payload::SunSensor(sun) => {
+                let outcome = self.attitude.update_vector(
+                    &sun.sun_direction_body,
+                    &self.config.sun_direction_map,
+                    self.config.sun_sensor_sigma_rad,
+                );
+                outcome_finding(outcome.map_err(|e| e.to_string()), "sun vector")
+            }
+            Payload::Doppler(epoch) => self.doppler(epoch),
+            Payload::Altimeter(range) => self.altimeter(t, range, dem),
+            Payload::NavFix(fix) => {
+                let outcome = self.nav.update_position(&fix.position_map_m, &fix.sigma_m);
+                outcome_finding(outcome.map_err(|e| e.to_string()), "nav fix")
+            }
+            Payload::Lidar(scan) => self.lidar(t, id, scan),
+            Payload::Camera(_) => None,
+        };
+        match finding {
+            Some((status, reason)) => {
+                self.findings.insert(
+                    id.clone(),
+                    Finding {
+                        t_ns: t,
+                        status,
+                        reason,
+                    },
+                );
+            }
+            None => {
+                self.findings.remove(id);
+            }
+        }
+    }
+
+    fn imu(&mut self, t: u64, sample: &ImuSample) -> Option<(HealthStatus, String)> {
+        let finite = sample
+            .angular_rate_body_rad_s
+            .iter()
+            .chain(sample.specific_force_body_m_s2.iter())
+            .all(|v| v.is_finite());
+        if !finite {
+            return Some((
+                HealthStatus::Failed,
+                "non-finite IMU sample rejected".into(),
+            ));
+        }
+        let previous = self.last_imu.replace((t, sample.clone()));
+        let (t0, s0) = previous?;
+        if t <= t0 {
+            return None;
+        }
+        let dt = (t - t0) as f64 * 1e-9;
+        let rate = 0.5 * (s0.angular_rate_body_rad_s + sample.angular_rate_body_rad_s);
+        let force = 0.5 * (s0.specific_force_body_m_s2 + sample.specific_force_body_m_s2);
+        let before = self.attitude.attitude();
+        if self.attitude.is_initialised()
+            && let Err(e) = self.attitude.propagate(&rate, dt)
+        {
+            return Some((HealthStatus::Failed, format!("gyro sample rejected: {e}")));
+        }
+        // The attitude at the middle of the step.
+        let mid = before
+            .zip(self.attitude.attitude())
+            .map(|(a, b)| a.slerp(&b, 0.5))?;
+        let position = self.nav.position_map_m().unwrap_or_else(Vector3::zeros);
+        let g = gravity::gravity_map_m_s2(&position).ok()?;
+        if self.nav.velocity_known()
+            && let Err(e) = self.nav.propagate(&force, &mid, &g, dt)
+        {
+            return Some((
+                HealthStatus::Failed,
+                format!("accelerometer sample rejected: {e}"),
+            ));
+        }
+        None
+    }
+
+    fn doppler(&mut self, epoch: &crate::frame::DopplerEpoch) -> Option<(HealthStatus, String)> {
+        let Some(q) = self.attitude.attitude() else {
+            return Some((
+                HealthStatus::Degraded,
+                "not used yet: no attitude to take the velocity to the map frame".into(),
+            ));
+        };
+        let prior = self
+            .nav
+            .velocity_body_m_s(&q)
+            .map(|(velocity_body_m_s, covariance)| VelocityPrior {
+                velocity_body_m_s,
+                covariance,
+            });
+        let solution = match doppler::solve_epoch(
+            epoch,
+            self.config.doppler_shift_sigma_hz,
+            prior.as_ref(),
+            &self.config.doppler,
+        ) {
+            Ok(s) => s,
+            Err(e) => return Some((HealthStatus::Failed, e.to_string())),
+        };
+        // The prior only serves fault detection: the filter takes the beams themselves (one
+        // radial velocity each), or the solution when it has no velocity yet (no prior then),
+        // so no information is counted twice.
+        let mut gated = Vec::new();
+        if prior.is_none() {
+            match self.nav.update_velocity_body(
+                &solution.velocity_body_m_s,
+                &solution.covariance,
+                &q,
+            ) {
+                Err(e) => return Some((HealthStatus::Failed, e.to_string())),
+                Ok(UpdateOutcome::Gated { nis, threshold }) => {
+                    gated.push(format!(
+                        "velocity solution gated: NIS {nis:.1} > {threshold:.1}"
+                    ));
+                }
+                Ok(_) => {}
+            }
+        } else {
+            for &i in &solution.used {
+                let Some(Ok(beam)) = epoch.beams.get(i).map(|b| {
+                    doppler::BeamMeasurement::from_frame_beam(b, self.config.doppler_shift_sigma_hz)
+                }) else {
+                    continue;
+                };
+                let direction = UnitVector3::new_normalize(beam.direction_body);
+                match self.nav.update_radial_velocity(
+                    &direction,
+                    beam.radial_velocity_m_s,
+                    beam.sigma_m_s,
+                    &q,
+                ) {
+                    Err(e) => return Some((HealthStatus::Failed, format!("beam {i}: {e}"))),
+                    Ok(UpdateOutcome::Gated { nis, threshold }) => {
+                        gated.push(format!("beam {i} gated: NIS {nis:.1} > {threshold:.1}"));
+                    }
+                    Ok(_) => {}
+                }
+            }
+        }
+        let mut reasons: Vec<String> = solution
+            .excluded
+            .iter()
+            .map(|b| format!("beam {} excluded: {}", b.index, b.reason))
+            .collect();
+        if let SolutionStatus::Degraded(why) = &solution.status {
+            reasons.push(why.to_string());
+        }
+        reasons.extend(gated);
+        (!reasons.is_empty()).then(|| (HealthStatus::Degraded, reasons.join("; ")))
+    }
+
+    fn altimeter(
+        &mut self,
+        t: u64,
+        frame: &crate::frame::AltimeterRange,
+        dem: &dyn Fn(f64, f64) -> Option<f64>,
+    ) -> Option<(HealthStatus, String)> {
+        let range = match SlantRange::from_frame(frame, self.config.altimeter_range_sigma_m) {
+            Ok(r) => r,
+            Err(e) => return Some((HealthStatus::Failed, e.to_string())),
+        };
+        let attitude = match self.attitude.estimate() {
+            Ok(a) => a,
+            Err(u) => {
+                return Some((
+                    HealthStatus::Degraded,
+                    format!("not used yet: {}", u.reason),
+                ));
+            }
+        };
+        if let Some(position) = self.nav.position_map_m() {
+            let limits = &self.config.altimeter;
+            if let Ok(h) = altimeter::height_above_dem(
+                &range,
+                &frame.beam_direction_body,
+                &attitude,
+                &position,
+                dem,
+                limits,
+            ) {
+                self.altitude = Some(AltitudeFix {
+                    t_ns: t,
+                    height_m: h.agl_m,
+                    sigma_m: h.sigma_m,
+                    source: "altimeter_dem",
+                });
+                let ground = dem(position.x, position.y);
+                if let Some(ground) = ground
+                    && let Err(e) = self
+                        .nav
+                        .update_height_above_ground(h.agl_m, h.sigma_m, ground)
+                {
+                    return Some((HealthStatus::Failed, e.to_string()));
+                }
+                return None;
+            }
+        }
+        let down = UnitVector3::new_normalize(self.down_map());
+        match altimeter::height_along_gravity(
+            &range,
+            &frame.beam_direction_body,
+            &attitude,
+            &down,
+            &self.config.altimeter,
+        ) {
+            Ok(h) => {
+                self.altitude = Some(AltitudeFix {
+                    t_ns: t,
+                    height_m: h.height_m,
+                    sigma_m: h.sigma_m,
+                    source: "altimeter",
+                });
+                None
+            }
+            Err(e) => Some((HealthStatus::Failed, e.to_string())),
+        }
+    }
+
+    fn lidar(&mut self, t: u64, id: &SensorId, scan: &LidarScan) -> Option<(HealthStatus, String)> {
+        let pose = match self.pose_body_to_map() {
+            Ok(p) => p,
+            Err(u) => {
+                return Some((
+                    HealthStatus::Degraded,
+                    format!("slope not computed: {}", u.reason),
+                ));
+            }
+        };
+        let points = slope::scan_points_map(scan, &pose);
+        let fit = match &scan.data {
+            LidarData::RangeImage { .. } => {
+                slope::slope_from_point_cloud(&points, &self.config.slope_fit)
+            }
+            LidarData::Points(_) => {
+                let max_gap = self.config.stripe_pair_max_gap_ns;
+                let partner = self
+                    .stripes
+                    .iter()
+                    .filter(|(other, (t0, _))| *other != id && t.saturating_sub(*t0) <= max_gap)
+                    .max_by_key(|(_, (t0, _))| *t0)
+                    .map(|(_, (_, pts))| pts.clone());
+                self.stripes.insert(id.clone(), (t, points.clone()));
+                match partner {
+                    Some(other) => {
+                        slope::slope_from_stripes(&other, &points, &self.config.slope_fit)
+                    }
+                    None => return None,
+                }
+            }
+        };
+        match fit {
+            Ok(s) => {
+                self.slope = Some((t, s));
+                None
+            }
+            Err(e) => Some((HealthStatus::Degraded, format!("slope not computed: {e}"))),
+        }
+    }
+
+    /// Unit vector of gravity (down), map frame, at the filter's position (the map origin's
+    /// until one is known).
+    fn down_map(&self) -> Vector3<f64> {
+        let position = self.nav.position_map_m().unwrap_or_else(Vector3::zeros);
+        gravity::gravity_map_m_s2(&position)
+            .ok()
+            .and_then(|g| g.try_normalize(1e-12))
+            .unwrap_or_else(|| -Vector3::z())
+    }
+
+    /// The filtered body -> map pose, when both position and attitude are known.
+    pub fn pose_body_to_map(&self) -> Estimate<Isometry3<f64>> {
+        match (self.nav.position_map_m(), self.attitude.attitude()) {
+            (Some(p), Some(q)) => Ok(Isometry3::from_parts(Translation3::from(p), q)),
+            (None, Some(_)) => Err(Unavailable::new(
+                "no pose yet: the navigation filter has no position (needs a nav fix and a Doppler velocity)",
+            )),
+            (_, None) => Err(Unavailable::new(
+                "no pose yet: the attitude filter is not initialised (needs a star tracker fix)",
+            )),
+        }
+    }
+
+    fn health(&self, now_t_ns: u64) -> Vec<SensorHealth> {
+        self.latest
+            .health(now_t_ns)
+            .into_iter()
+            .map(|mut h| {
+                if let Some(f) = self.findings.get(&h.sensor_id)
+                    && h.status == HealthStatus::Ok
+                    && h.last_t_ns == Some(f.t_ns)
+                {
+                    h.status = f.status;
+                    h.reason = f.reason.clone();
+                }
+                h
+            })
+            .collect()
+    }
+
+    /// The state at the newest frame's time.
+    pub fn state(&self) -> LanderState {
+        let Some(now) = self.latest.newest_t_ns() else {
+            return LanderState::empty("no frame accepted yet", self.health(0));
+        };
+        let mut state = LanderState::empty("not estimated", self.health(now));
+        state.t_ns = now;
+        state.attitude = self.attitude.estimate();
+        state.position_map_m = self.nav.position_estimate();
+        state.velocity_map_m_s = self.nav.velocity_estimate();
+        state.velocity_body_m_s = match (self.attitude.attitude(), self.nav.velocity_known()) {
+            (Some(q), true) => match self.nav.velocity_body_m_s(&q) {
+                Some((value, covariance)) => Ok(VectorEstimate {
+                    value,
+                    covariance: Some(covariance),
+                    source: "nav_filter",
+                }),
+                None => Err(Unavailable::new("no velocity estimate yet")),
+            },
+            (None, _) => Err(Unavailable::new(
+                "no attitude yet to take the velocity to the body frame",
+            )),
+            (_, false) => Err(Unavailable::new(
+                "no velocity yet: needs a Doppler velocity solution",
+            )),
+        };
+        state.angular_rate_body_rad_s = match &self.last_imu {
+            None => Err(Unavailable::new("no IMU sample accepted yet")),
+            Some((_, sample)) => {
+                let noise = Matrix3::identity() * self.config.gyro_sigma_rad_s.powi(2);
+                Ok(
+                    match (
+                        self.attitude
+                            .corrected_rate_rad_s(&sample.angular_rate_body_rad_s),
+                        self.attitude.bias_covariance(),
+                    ) {
+                        (Some(value), Some(bias)) => VectorEstimate {
+                            value,
+                            covariance: Some(bias + noise),
+                            source: "imu_bias_corrected",
+                        },
+                        _ => VectorEstimate {
+                            value: sample.angular_rate_body_rad_s,
+                            covariance: Some(noise),
+                            source: "imu",
+                        },
+                    },
+                )
+            }
+        };
+        state.altitude_agl_m = self.altitude_at(now);
+        state.gravity_direction_map = match self.nav.position_map_m() {
+            None => Err(Unavailable::new(
+                "no position yet to evaluate lunar gravity at",
+            )),
+            Some(p) => {
+                gravity::gravity_direction_map(&p, self.nav.position_covariance_m2().as_ref())
+                    .map_err(|e| Unavailable::new(e.to_string()))
+            }
+        };
+        state.gravity_direction_body = match (&state.gravity_direction_map, &state.attitude) {
+            (Ok(g), Ok(a)) => {
+                gravity::gravity_direction_body(g, a).map_err(|e| Unavailable::new(e.to_string()))
+            }
+            (Err(u), _) | (_, Err(u)) => Err(u.clone()),
+        };
+        state.time_to_contact_s = ttc::time_to_contact(
+            &state.altitude_agl_m,
+            &state.velocity_map_m_s,
+            &self.config.ttc,
+        );
+        state.ground_slope = match &self.slope {
+            Some((_, s)) => Ok(s.clone()),
+            None => Err(Unavailable::new(
+                "no ground slope yet: needs two LIDAR stripes or a flash LIDAR frame, and a pose",
+            )),
+        };
+        state
+    }
+
+    /// The newest altimeter height carried forward to `now` with the vertical velocity.
+    fn altitude_at(&self, now: u64) -> Estimate<ScalarEstimate> {
+        let Some(fix) = self.altitude else {
+            return Err(Unavailable::new(
+                "no altitude yet: needs an altimeter range and an attitude",
+            ));
+        };
+        let dt = now.saturating_sub(fix.t_ns) as f64 * 1e-9;
+        if dt == 0.0 {
+            return Ok(ScalarEstimate {
+                value: fix.height_m,
+                sigma: Some(fix.sigma_m),
+                source: fix.source,
+            });
+        }
+        let down = self.down_map();
+        match (
+            self.nav.velocity_map_m_s(),
+            self.nav.velocity_covariance_m2_s2(),
+        ) {
+            (Some(v), Some(c)) => {
+                let descent = v.dot(&down);
+                let var = (down.transpose() * c * down).x.max(0.0);
+                Ok(ScalarEstimate {
+                    value: fix.height_m - descent * dt,
+                    sigma: Some((fix.sigma_m.powi(2) + var * dt * dt).sqrt()),
+                    source: fix.source,
+                })
+            }
+            _ => Err(Unavailable::new(format!(
+                "the newest altimeter range is {dt:.3} s old and there is no velocity to carry it forward"
+            ))),
+        }
+    }
+}
+
+/// A health finding from an update's outcome: failed on a rejected input, degraded when gated.
+fn outcome_finding(
+    outcome: Result<UpdateOutcome, String>,
+    what: &str,
+) -> Option<(HealthStatus, String)> {
+    match outcome {
+        Err(e) => Some((HealthStatus::Failed, format!("{what} rejected: {e}"))),
+        Ok(UpdateOutcome::Gated { nis, threshold }) => Some((
+            HealthStatus::Degraded,
+            format!("{what} gated: NIS {nis:.1} > {threshold:.1}"),
+        )),
+        Ok(_) => None,
+    }
+}

@@ -1,0 +1,102 @@
+//! The lander state end to end: `pinpointd --demo` flies the simulated descent, its frames
+//! travel over iceoryx2 into the pipeline, and a real gRPC client's `GetState` is compared with
+//! the simulator's ground truth at the state's own mission time.
+
+#![allow(clippy::panic)]
+
+use std::time::Duration;
+
+use nalgebra::{Point3, Quaternion, UnitQuaternion, Vector3};
+use pinpoint_client::PerceptionClient;
+use pinpoint_e2e::{Pinpointd, eventually};
+use pinpoint_proto::v1;
+use pinpoint_sim::{DemoConfig, DemoSim};
+
+/// Mission time after which the filters have settled, s.
+const SETTLED_S: f64 = 6.0;
+
+fn vector(v: &Option<v1::Vector3Estimate>, what: &str) -> Vector3<f64> {
+    let v = v
+        .as_ref()
+        .and_then(|e| e.value.as_ref())
+        .unwrap_or_else(|| panic!("{what} is unavailable"));
+    Vector3::new(v.x, v.y, v.z)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn demo_descent_over_shm_gives_get_state_within_the_targets() {
+    let pd = Pinpointd::start("state", &["--demo"]);
+    let client = PerceptionClient::connect(&pd.grpc_url())
+        .await
+        .unwrap_or_else(|e| panic!("connect: {e}"));
+    let state = eventually(Duration::from_secs(30), "a settled state", || {
+        let mut client = client.clone();
+        async move {
+            let s = client.state().await.ok()?;
+            (s.t_ns as f64 * 1e-9 >= SETTLED_S).then_some(s)
+        }
+    })
+    .await;
+    let sim = DemoSim::new(DemoConfig::default());
+    let truth = sim.truth(state.t_ns);
+
+    // Velocity: within 0.05 m/s per axis (the 1-sigma target; the bench measures ~0.005).
+    let v = vector(&state.velocity_map_m_s, "velocity_map_m_s");
+    let err = v - truth.velocity_map_m_s;
+    assert!(
+        err.amax() < 0.05,
+        "velocity error {err:?} at t = {} ns",
+        state.t_ns
+    );
+
+    // Attitude: within 0.02 deg.
+    let q = state
+        .attitude
+        .as_ref()
+        .and_then(|a| a.attitude.as_ref())
+        .unwrap_or_else(|| panic!("attitude is unavailable"));
+    let q = UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z));
+    let angle = (q.inverse() * truth.attitude).angle().to_degrees();
+    assert!(angle < 0.02, "attitude error {angle} deg");
+
+    // Altitude: the height along gravity above the point the altimeter beam hits, within
+    // max(0.1 m, 0.5 %).
+    let h = state
+        .altitude_agl_m
+        .as_ref()
+        .unwrap_or_else(|| panic!("altitude is unavailable"))
+        .value;
+    let alt = sim
+        .config()
+        .sensors
+        .altimeter
+        .as_ref()
+        .unwrap_or_else(|| panic!("the demo has an altimeter"));
+    let beam = truth.attitude * alt.beam_direction_body;
+    let range = pinpoint_sim::raycast(
+        sim.terrain(),
+        &Point3::from(truth.position_map_m),
+        &beam,
+        alt.max_range_m,
+    )
+    .unwrap_or_else(|| panic!("the beam hits the ground"));
+    let truth_h = range * -beam.z;
+    assert!(
+        (h - truth_h).abs() < (0.005 * truth_h).max(0.1),
+        "altitude {h} m against {truth_h} m"
+    );
+
+    // Gravity points down, time to contact is the height over the descent rate.
+    let g = vector(&state.gravity_direction_map, "gravity_direction_map");
+    assert!(g.z < -0.999999, "{g:?}");
+    let ttc = state
+        .time_to_contact_s
+        .as_ref()
+        .unwrap_or_else(|| panic!("time to contact is unavailable"))
+        .value;
+    let expect = truth_h / -truth.velocity_map_m_s.z;
+    assert!(
+        (ttc - expect).abs() < 0.05 * expect,
+        "ttc {ttc} s against {expect} s"
+    );
+}
