@@ -30,12 +30,12 @@ use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-use nalgebra::{Point3, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use pinpoint_core::frame::{Frame, Payload};
 use pinpoint_core::state::attitude::AttitudeFilter;
 use pinpoint_core::state::doppler::chi_square_quantile;
 use pinpoint_core::state::{EstimatorConfig, SensorSpec, StateEstimator};
-use pinpoint_sim::{DemoConfig, DemoSim, TruthState};
+use pinpoint_sim::{DemoConfig, DemoSim};
 
 /// Errors are measured from this mission time on, s (filters converge first).
 pub const SETTLE_S: f64 = 5.0;
@@ -96,15 +96,6 @@ fn in_outage(t_s: f64) -> bool {
 
 fn attitude_error(estimate: &UnitQuaternion<f64>, truth: &UnitQuaternion<f64>) -> Vector3<f64> {
     (estimate.inverse() * truth).scaled_axis()
-}
-
-/// The true height along gravity above the point the altimeter beam hits.
-fn true_altimeter_height(sim: &DemoSim, truth: &TruthState) -> Option<f64> {
-    let alt = sim.config().sensors.altimeter.as_ref()?;
-    let beam = truth.attitude * alt.beam_direction_body;
-    let origin = Point3::from(truth.position_map_m);
-    let range = pinpoint_sim::raycast(sim.terrain(), &origin, &beam, alt.max_range_m)?;
-    Some(range * -beam.z)
 }
 
 /// The bench: `runs` seeded descents from `seed` on.
@@ -208,7 +199,11 @@ pub fn state(
                     Payload::Altimeter(_) => {
                         if let (Ok(h), Some(truth_h)) = (
                             estimator.state().altitude_agl_m,
-                            true_altimeter_height(&sim, &truth),
+                            sim.config()
+                                .sensors
+                                .altimeter
+                                .as_ref()
+                                .and_then(|a| a.true_height_m(sim.terrain(), &truth)),
                         ) {
                             let e = h.value - truth_h;
                             alt_sq += e * e;

@@ -6,7 +6,7 @@
 
 use std::time::Duration;
 
-use nalgebra::{Point3, Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use pinpoint_client::PerceptionClient;
 use pinpoint_e2e::{Pinpointd, eventually};
 use pinpoint_proto::v1;
@@ -66,21 +66,13 @@ async fn demo_descent_over_shm_gives_get_state_within_the_targets() {
         .as_ref()
         .unwrap_or_else(|| panic!("altitude is unavailable"))
         .value;
-    let alt = sim
+    let truth_h = sim
         .config()
         .sensors
         .altimeter
         .as_ref()
-        .unwrap_or_else(|| panic!("the demo has an altimeter"));
-    let beam = truth.attitude * alt.beam_direction_body;
-    let range = pinpoint_sim::raycast(
-        sim.terrain(),
-        &Point3::from(truth.position_map_m),
-        &beam,
-        alt.max_range_m,
-    )
-    .unwrap_or_else(|| panic!("the beam hits the ground"));
-    let truth_h = range * -beam.z;
+        .and_then(|a| a.true_height_m(sim.terrain(), &truth))
+        .unwrap_or_else(|| panic!("the demo altimeter's beam hits the ground"));
     assert!(
         (h - truth_h).abs() < (0.005 * truth_h).max(0.1),
         "altitude {h} m against {truth_h} m"

@@ -282,14 +282,11 @@ impl Config {
     /// The state estimator's configuration: the defaults with `[state]` applied.
     pub fn estimator_config(&self) -> pinpoint_core::state::EstimatorConfig {
         let s = &self.state;
-        let (se, ce) = s.sun_elevation_deg.to_radians().sin_cos();
-        let (sa, ca) = s.sun_azimuth_deg.to_radians().sin_cos();
         pinpoint_core::state::EstimatorConfig {
-            sun_direction_map: nalgebra::UnitVector3::new_normalize(nalgebra::Vector3::new(
-                ce * ca,
-                ce * sa,
-                se,
-            )),
+            sun_direction_map: pinpoint_core::state::estimator::direction_from_azimuth_elevation(
+                s.sun_azimuth_deg.to_radians(),
+                s.sun_elevation_deg.to_radians(),
+            ),
             sun_sensor_sigma_rad: s.sun_sensor_sigma_rad,
             doppler_shift_sigma_hz: s.doppler_shift_sigma_hz,
             altimeter_range_sigma_m: s.altimeter_range_sigma_m,

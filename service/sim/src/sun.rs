@@ -1,6 +1,7 @@
 //! The sun, as a direction in the map frame (far enough that it is the same everywhere).
 
-use nalgebra::{UnitVector3, Vector3};
+use nalgebra::UnitVector3;
+use pinpoint_core::state::estimator::direction_from_azimuth_elevation;
 
 /// Where the sun stands in the map frame.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -25,9 +26,7 @@ impl Default for Sun {
 impl Sun {
     /// Unit vector from the surface toward the sun, map frame.
     pub fn direction_map(&self) -> UnitVector3<f64> {
-        let (se, ce) = self.elevation_rad.sin_cos();
-        let (sa, ca) = self.azimuth_rad.sin_cos();
-        UnitVector3::new_normalize(Vector3::new(ce * ca, ce * sa, se))
+        direction_from_azimuth_elevation(self.azimuth_rad, self.elevation_rad)
     }
 }
 

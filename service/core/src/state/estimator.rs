@@ -72,8 +72,6 @@ impl Default for EstimatorConfig {
     /// Matched to the simulator's default sensor suite and sun (azimuth 120 deg, elevation
     /// 8 deg).
     fn default() -> Self {
-        let (se, ce) = 8.0_f64.to_radians().sin_cos();
-        let (sa, ca) = 120.0_f64.to_radians().sin_cos();
         let mut attitude = AttitudeFilterConfig::default();
         attitude.gyro_arw_rad_sqrt_s *= 1.5;
         EstimatorConfig {
@@ -85,12 +83,23 @@ impl Default for EstimatorConfig {
             altimeter_range_sigma_m: 0.05,
             altimeter: AltimeterLimits::default(),
             sun_sensor_sigma_rad: 2e-4,
-            sun_direction_map: UnitVector3::new_normalize(Vector3::new(ce * ca, ce * sa, se)),
+            sun_direction_map: direction_from_azimuth_elevation(
+                120.0_f64.to_radians(),
+                8.0_f64.to_radians(),
+            ),
             slope_fit: FitConfig::default(),
             stripe_pair_max_gap_ns: 250_000_000,
             ttc: TtcConfig::default(),
         }
     }
+}
+
+/// Unit vector of a direction given by its azimuth (from map east toward north) and its
+/// elevation above the east-north plane, rad.
+pub fn direction_from_azimuth_elevation(azimuth_rad: f64, elevation_rad: f64) -> UnitVector3<f64> {
+    let (se, ce) = elevation_rad.sin_cos();
+    let (sa, ca) = azimuth_rad.sin_cos();
+    UnitVector3::new_normalize(Vector3::new(ce * ca, ce * sa, se))
 }
 
 /// Why an estimator cannot be built.

@@ -11,6 +11,7 @@ use crate::descent::TruthState;
 use crate::noise::gaussian;
 use crate::raycast::raycast;
 use crate::scene::Scene;
+use crate::terrain::Terrain;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -25,6 +26,14 @@ pub struct AltimeterConfig {
 }
 
 impl AltimeterConfig {
+    /// The true height along gravity (map -z) above the point the beam hits, m: what this
+    /// altimeter measures without noise and without a DEM. None without a return.
+    pub fn true_height_m(&self, terrain: &Terrain, truth: &TruthState) -> Option<f64> {
+        let beam = truth.attitude * self.beam_direction_body;
+        let origin = Point3::from(truth.position_map_m);
+        raycast(terrain, &origin, &beam, self.max_range_m).map(|range| range * -beam.z)
+    }
+
     /// None when the beam has no return within range (the frame is then skipped).
     pub fn measure(
         &self,

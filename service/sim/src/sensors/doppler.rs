@@ -12,7 +12,6 @@
 //! echo and is left out; with no echo at all there is no frame.
 
 use nalgebra::{Point3, UnitVector3, Vector3};
-use pinpoint_core::SPEED_OF_LIGHT_M_S;
 use pinpoint_core::frame::{DopplerBeam, DopplerEpoch, MAX_DOPPLER_BEAMS};
 use pinpoint_core::sensor::SensorId;
 use rand_chacha::ChaCha8Rng;
@@ -40,18 +39,11 @@ pub struct DopplerConfig {
     pub max_range_m: f64,
 }
 
-/// The exact two-way Doppler shift, Hz, for a closing speed `v_along_m_s` (positive toward the
-/// target).
-pub fn two_way_shift_hz(carrier_hz: f64, v_along_m_s: f64) -> f64 {
-    let beta = v_along_m_s / SPEED_OF_LIGHT_M_S;
-    carrier_hz * 2.0 * beta / (1.0 - beta)
-}
-
-/// The closing speed along the beam, m/s, that produces `shift_hz`: the inverse of
-/// [`two_way_shift_hz`], `v = c * shift / (2 F_t + shift)`.
-pub fn along_beam_velocity_m_s(carrier_hz: f64, shift_hz: f64) -> f64 {
-    SPEED_OF_LIGHT_M_S * shift_hz / (2.0 * carrier_hz + shift_hz)
-}
+/// The exact two-way relation and its inverse are the core's (one definition for the model
+/// and the estimator); re-exported under the simulator's names.
+pub use pinpoint_core::state::doppler::{
+    radial_velocity_exact_m_s as along_beam_velocity_m_s, two_way_shift_hz,
+};
 
 impl DopplerConfig {
     /// Unit beam directions, body frame.
@@ -104,6 +96,7 @@ mod tests {
     use crate::descent::DemoDescent;
     use crate::sun::Sun;
     use crate::terrain::{Terrain, TerrainParams};
+    use pinpoint_core::SPEED_OF_LIGHT_M_S;
     use rand::SeedableRng;
 
     fn config() -> DopplerConfig {
