@@ -16,7 +16,11 @@
 //!   outage (`attitude_err_deg_1sigma`, worst axis) and inside it; `outage_within_3sigma` when
 //!   at least 99 % of the outage samples are inside the filter's own 3-sigma ellipsoid (NEES
 //!   at most the chi-square(3) quantile of 99.73 %); the fraction inside the per-axis 3-sigma
-//!   is reported too;
+//!   is reported too, and each run's fraction. One run's outage error is a single correlated
+//!   random walk, so a run is either wholly inside or outside for seconds at a time: the
+//!   pooled fraction needs tens of runs (the default is 40) before it says anything;
+//! - NEES of the attitude inside the outage, time-averaged per run then averaged over runs:
+//!   `nees_attitude_outage_ok` with the same bounds as below;
 //! - NEES of the attitude (3 dof), time-averaged per run then averaged over runs: `nees_ok`
 //!   when inside the two-sided 99 % interval of chi-square(3 N) / N for N runs.
 //!
@@ -113,6 +117,8 @@ pub fn state(
     // The 3-sigma ellipsoid of a 3-D error: chi-square(3) at the 3-sigma probability.
     let chi2_3sigma = chi_square_quantile(0.9973, 3).unwrap_or(14.16);
     let mut nees_run_means = Vec::with_capacity(runs);
+    let mut outage_nees_run_means = Vec::with_capacity(runs);
+    let mut outage_fraction_per_run = Vec::with_capacity(runs);
     let (mut estimator_ns, mut frames) = (0u128, 0u64);
     let mut logs = Vec::with_capacity(runs);
     let mut duration_s = 0.0;
@@ -145,6 +151,7 @@ pub fn state(
             .map_err(|e| BenchStateError::Estimator(e.to_string()))?;
         let mut log = RunLog::default();
         let (mut nees_sum, mut nees_n) = (0.0, 0usize);
+        let (mut outage_nees_sum, mut run_outage_inside, mut run_outage_n) = (0.0, 0usize, 0usize);
         let mut t_ns = 0;
         while t_ns < end_ns {
             t_ns += STEP_NS;
@@ -178,11 +185,13 @@ pub fn state(
                                 if e.iter().zip(sigma3.iter()).all(|(e, s)| e.abs() <= *s) {
                                     outage_inside_axes += 1;
                                 }
-                                if filter
-                                    .nees_attitude(&truth.attitude)
-                                    .is_some_and(|nees| nees <= chi2_3sigma)
-                                {
-                                    outage_inside += 1;
+                                if let Some(nees) = filter.nees_attitude(&truth.attitude) {
+                                    outage_nees_sum += nees;
+                                    run_outage_n += 1;
+                                    if nees <= chi2_3sigma {
+                                        outage_inside += 1;
+                                        run_outage_inside += 1;
+                                    }
                                 }
                             } else {
                                 attitude_out.add(&e);
@@ -219,6 +228,10 @@ pub fn state(
         if nees_n > 0 {
             nees_run_means.push(nees_sum / nees_n as f64);
         }
+        if run_outage_n > 0 {
+            outage_nees_run_means.push(outage_nees_sum / run_outage_n as f64);
+            outage_fraction_per_run.push(run_outage_inside as f64 / run_outage_n as f64);
+        }
         logs.push((sim.config().clone(), log));
     }
 
@@ -232,6 +245,13 @@ pub fn state(
     let nees_bounds = [
         chi_square_quantile(0.005, dof).unwrap_or(f64::NAN) / n,
         chi_square_quantile(0.995, dof).unwrap_or(f64::NAN) / n,
+    ];
+    let outage_n_runs = outage_nees_run_means.len().max(1) as f64;
+    let outage_nees_mean = outage_nees_run_means.iter().sum::<f64>() / outage_n_runs;
+    let outage_dof = 3 * outage_nees_run_means.len().max(1);
+    let outage_nees_bounds = [
+        chi_square_quantile(0.005, outage_dof).unwrap_or(f64::NAN) / outage_n_runs,
+        chi_square_quantile(0.995, outage_dof).unwrap_or(f64::NAN) / outage_n_runs,
     ];
     let rms = |sum: f64, n: usize| {
         if n == 0 {
@@ -268,6 +288,11 @@ pub fn state(
         "outage_within_3sigma": outage_fraction >= 0.99,
         "outage_within_3sigma_fraction": outage_fraction,
         "outage_within_3sigma_per_axis_fraction": fraction(outage_inside_axes),
+        "outage_within_3sigma_fraction_per_run": outage_fraction_per_run,
+        "nees_attitude_outage_mean_per_run": outage_nees_run_means,
+        "nees_attitude_outage_mean": outage_nees_mean,
+        "nees_attitude_outage_ok": outage_nees_mean >= outage_nees_bounds[0]
+            && outage_nees_mean <= outage_nees_bounds[1],
         "nees_attitude_mean": nees_mean,
         "nees_attitude_bounds_99": nees_bounds,
         "nees_ok": nees_mean >= nees_bounds[0] && nees_mean <= nees_bounds[1],

@@ -50,8 +50,9 @@ enum BenchCommand {
     State {
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Seeded descents (seed, seed + 1, ...).
-        #[arg(long, default_value_t = 5)]
+        /// Seeded descents (seed, seed + 1, ...). The outage figures need tens of runs: a run's
+        /// outage error is one correlated random walk, so a few runs decide nothing.
+        #[arg(long, default_value_t = 40)]
         runs: usize,
         /// Also write each run's IMU, star and sun events, truth and our attitude here (the
         /// input of scripts/compare_state_peer.py).

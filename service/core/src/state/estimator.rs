@@ -72,10 +72,8 @@ impl Default for EstimatorConfig {
     /// Matched to the simulator's default sensor suite and sun (azimuth 120 deg, elevation
     /// 8 deg).
     fn default() -> Self {
-        let mut attitude = AttitudeFilterConfig::default();
-        attitude.gyro_arw_rad_sqrt_s *= 1.5;
         EstimatorConfig {
-            attitude,
+            attitude: AttitudeFilterConfig::default(),
             nav: NavFilterConfig::default(),
             gyro_sigma_rad_s: 1e-4,
             doppler: DopplerSolverConfig::default(),
