@@ -3,6 +3,7 @@
 //! - [`PerceptionClient`]: typed gRPC queries and streams (the guidance computer's view).
 //! - [`GrpcPublisher`]: send frames over the gRPC `Ingest` service.
 //! - [`ShmPublisher`]: send frames over iceoryx2 shared memory, as the acquisition processes do.
+//! - [`ShmStateSubscriber`]: receive the lander state over iceoryx2 shared memory.
 //! - [`simulate`]: fly a simulated descent into any of those (or a JSON-lines or MCAP file).
 //! - [`mcap_log`]: sensor frames in an MCAP file (written by `simulate`, read by `publish`).
 //!
@@ -15,8 +16,10 @@ mod grpc;
 pub mod mcap_log;
 pub mod render;
 mod shm_publisher;
+mod shm_state;
 pub mod simulate;
 
 pub use error::ClientError;
 pub use grpc::{DEFAULT_SERVER, GrpcPublisher, PerceptionClient};
 pub use shm_publisher::{ShmPublishError, ShmPublisher};
+pub use shm_state::{ShmStateError, ShmStateSubscriber};

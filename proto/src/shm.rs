@@ -6,6 +6,9 @@
 //! its iceoryx2 user header. Fixed-size frames are `#[repr(C)]` structs; LIDAR points, range
 //! images and camera pixels are slices behind a fixed header, written in place by the publisher.
 //!
+//! pinpointd publishes the lander state the other way, on `<prefix>/pinpoint/v1/state`
+//! ([`ShmLanderState`], [`open_state`]), after every snapshot.
+//!
 //! Publishers also ring the event service `<prefix>/pinpoint/v1/notify` after each send, so a
 //! subscriber can sleep until there is data instead of polling.
 //!
@@ -216,6 +219,182 @@ pub struct ShmCameraHeader {
     pub extrinsics: ShmPose,
 }
 
+/// A short UTF-8 text in a `#[repr(C)]` payload (a source name, a reason). Longer texts are
+/// cut at a character boundary.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmText")]
+pub struct ShmText {
+    /// Bytes of `bytes` in use.
+    pub len: u32,
+    pub bytes: [u8; SHM_TEXT_BYTES],
+}
+
+/// Bytes a [`ShmText`] holds.
+pub const SHM_TEXT_BYTES: usize = 124;
+
+impl Default for ShmText {
+    fn default() -> Self {
+        ShmText {
+            len: 0,
+            bytes: [0; SHM_TEXT_BYTES],
+        }
+    }
+}
+
+impl ShmText {
+    /// `text`, cut to the last character boundary that fits.
+    pub fn new(text: &str) -> Self {
+        let mut end = text.len().min(SHM_TEXT_BYTES);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut out = ShmText::default();
+        let kept = text.as_bytes().get(..end).unwrap_or(&[]);
+        for (dst, src) in out.bytes.iter_mut().zip(kept) {
+            *dst = *src;
+        }
+        out.len = end as u32;
+        out
+    }
+
+    /// The bytes as sent (checked by the reader).
+    pub fn as_bytes(&self) -> &[u8] {
+        let len = (self.len as usize).min(SHM_TEXT_BYTES);
+        self.bytes.get(..len).unwrap_or(&[])
+    }
+}
+
+/// Bits of the `flags` of the estimates in [`ShmLanderState`].
+pub mod state_flags {
+    /// The value is present. Without it the estimate's `reason` says why not and the numbers are
+    /// zero, not data.
+    pub const AVAILABLE: u32 = 1;
+    /// The covariance (or sigma) is present.
+    pub const HAS_UNCERTAINTY: u32 = 2;
+}
+
+/// A 3-vector estimate of the state topic.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmVectorEstimate")]
+pub struct ShmVectorEstimate {
+    pub value: ShmVec3,
+    /// 3x3, row-major, in the unit of `value` squared.
+    pub covariance: [f64; 9],
+    pub flags: u32,
+    pub _reserved: u32,
+    pub source: ShmText,
+    /// Why the value is unavailable (empty when available).
+    pub reason: ShmText,
+}
+
+/// A scalar estimate of the state topic.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmScalarEstimate")]
+pub struct ShmScalarEstimate {
+    pub value: f64,
+    pub sigma: f64,
+    pub flags: u32,
+    pub _reserved: u32,
+    pub source: ShmText,
+    pub reason: ShmText,
+}
+
+/// The attitude estimate of the state topic.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmAttitudeEstimate")]
+pub struct ShmAttitudeEstimate {
+    /// body -> map.
+    pub attitude: ShmQuat,
+    /// Small-angle error covariance, rad^2, row-major.
+    pub covariance: [f64; 9],
+    pub flags: u32,
+    pub _reserved: u32,
+    pub source: ShmText,
+    pub reason: ShmText,
+}
+
+/// The ground slope estimate of the state topic.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmSlopeEstimate")]
+pub struct ShmSlopeEstimate {
+    pub slope_rad: f64,
+    pub sigma_rad: f64,
+    /// Downhill azimuth, radians from east toward north.
+    pub aspect_rad: f64,
+    pub flags: u32,
+    pub _reserved: u32,
+    pub source: ShmText,
+    pub reason: ShmText,
+}
+
+/// Sensor status codes of [`ShmSensorHealth::status`] (the values of `SensorStatus` in the
+/// proto).
+pub mod sensor_status {
+    pub const OK: u32 = 1;
+    pub const DEGRADED: u32 = 2;
+    pub const STALE: u32 = 3;
+    pub const FAILED: u32 = 4;
+    pub const NO_DATA: u32 = 5;
+}
+
+/// The health of one sensor on the state topic.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmSensorHealth")]
+pub struct ShmSensorHealth {
+    /// Mission time of the newest accepted frame; meaningful when `has_last_t_ns` is 1.
+    pub last_t_ns: u64,
+    pub has_last_t_ns: u32,
+    /// One of [`sensor_status`].
+    pub status: u32,
+    pub sensor_id_len: u32,
+    pub sensor_id: [u8; SENSOR_ID_BYTES],
+    pub kind: ShmText,
+    pub reason: ShmText,
+}
+
+/// Sensors the state topic reports; a state with more reports the first ones and says so in
+/// `sensors_truncated`.
+pub const MAX_STATE_SENSORS: usize = 16;
+
+/// The payload of the `state` topic that pinpointd publishes (with [`ShmHeader`]: `t_ns` the
+/// state's mission time, `seq` the snapshot number, sensor id `pinpointd`). The same fields as
+/// the protobuf `LanderState`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmLanderState")]
+pub struct ShmLanderState {
+    pub position_map_m: ShmVectorEstimate,
+    pub velocity_map_m_s: ShmVectorEstimate,
+    pub velocity_body_m_s: ShmVectorEstimate,
+    pub attitude: ShmAttitudeEstimate,
+    pub angular_rate_body_rad_s: ShmVectorEstimate,
+    pub altitude_agl_m: ShmScalarEstimate,
+    pub gravity_direction_map: ShmVectorEstimate,
+    pub gravity_direction_body: ShmVectorEstimate,
+    pub time_to_contact_s: ShmScalarEstimate,
+    pub ground_slope: ShmSlopeEstimate,
+    /// Entries of `sensors` in use.
+    pub sensor_count: u32,
+    /// 1 when the state had more than [`MAX_STATE_SENSORS`] sensors.
+    pub sensors_truncated: u32,
+    pub sensors: [ShmSensorHealth; MAX_STATE_SENSORS],
+}
+
+/// The sensor id pinpointd puts in the header of what it publishes.
+pub const STATE_PUBLISHER_ID: &str = "pinpointd";
+
+/// The name of the lander state topic (an output: pinpointd publishes, guidance subscribes).
+pub const STATE_TOPIC: &str = "state";
+
+/// States a state subscriber holds; a late subscriber receives the newest one at once.
+pub const STATE_SUBSCRIBER_BUFFER: usize = 8;
+
 /// The topics of the contract.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Topic {
@@ -352,6 +531,28 @@ pub fn open_slice<T: Debug + ZeroCopySend, H: Debug + ZeroCopySend>(
         .enable_safe_overflow(true)
         // Big frames: a short queue keeps shared memory small; the newest frame wins.
         .subscriber_max_buffer_size(4)
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .open_or_create()
+        .map_err(|e| ShmError::Service {
+            name,
+            detail: format!("{e:?}"),
+        })
+}
+
+/// Port factory of the state topic.
+pub type StateService = publish_subscribe::PortFactory<ipc::Service, ShmLanderState, ShmHeader>;
+
+/// Opens (or creates) the lander state topic. History 1: a subscriber that connects late gets
+/// the newest state without waiting for the next one.
+pub fn open_state(node: &Node<ipc::Service>, prefix: &str) -> Result<StateService, ShmError> {
+    let name = service_name(prefix, STATE_TOPIC);
+    node.service_builder(&parse_name(&name)?)
+        .publish_subscribe::<ShmLanderState>()
+        .user_header::<ShmHeader>()
+        .enable_safe_overflow(true)
+        .history_size(1)
+        .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
         .max_publishers(MAX_PUBLISHERS)
         .max_subscribers(MAX_SUBSCRIBERS)
         .open_or_create()

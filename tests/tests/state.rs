@@ -1,13 +1,14 @@
 //! The lander state end to end: `pinpointd --demo` flies the simulated descent, its frames
-//! travel over iceoryx2 into the pipeline, and a real gRPC client's `GetState` is compared with
-//! the simulator's ground truth at the state's own mission time.
+//! travel over iceoryx2 into the pipeline, and the state it serves, both a real gRPC client's
+//! `GetState` and a real iceoryx2 subscriber on its `state` topic, is compared with the
+//! simulator's ground truth at the state's own mission time.
 
 #![allow(clippy::panic)]
 
 use std::time::Duration;
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
-use pinpoint_client::PerceptionClient;
+use pinpoint_client::{PerceptionClient, ShmStateSubscriber};
 use pinpoint_e2e::{Pinpointd, eventually};
 use pinpoint_proto::v1;
 use pinpoint_sim::{DemoConfig, DemoSim};
@@ -37,6 +38,48 @@ async fn demo_descent_over_shm_gives_get_state_within_the_targets() {
         }
     })
     .await;
+    within_targets(&state, "GetState");
+
+    // The same service's iceoryx2 state topic: a late subscriber gets the newest state at once
+    // (history 1), then newer ones as snapshots are made.
+    let prefix = pd.prefix.clone();
+    let states = tokio::task::spawn_blocking(move || {
+        let sub = ShmStateSubscriber::new(&prefix).unwrap_or_else(|e| panic!("subscribe: {e}"));
+        let mut got = Vec::new();
+        while got.len() < 2 {
+            match sub.next(Duration::from_secs(10)) {
+                Ok(Some(s)) => got.push(s),
+                Ok(None) => panic!("no state on {} within 10 s", sub.name()),
+                Err(e) => panic!("{e}"),
+            }
+        }
+        got
+    })
+    .await
+    .unwrap_or_else(|e| panic!("{e}"));
+    let (first, second) = (&states[0], &states[1]);
+    assert!(
+        second.snapshot_seq > first.snapshot_seq && second.t_ns > first.t_ns,
+        "states do not advance: seq {} -> {}, t {} -> {}",
+        first.snapshot_seq,
+        second.snapshot_seq,
+        first.t_ns,
+        second.t_ns
+    );
+    assert!(
+        first.t_ns >= state.t_ns,
+        "the shm state is older than GetState's"
+    );
+    within_targets(second, "the iceoryx2 state topic");
+    assert_eq!(
+        second.sensors.len(),
+        state.sensors.len(),
+        "sensor health entries"
+    );
+}
+
+/// The state's figures against the simulator's truth at the state's own time.
+fn within_targets(state: &v1::LanderState, via: &str) {
     let sim = DemoSim::new(DemoConfig::default());
     let truth = sim.truth(state.t_ns);
 
@@ -45,7 +88,7 @@ async fn demo_descent_over_shm_gives_get_state_within_the_targets() {
     let err = v - truth.velocity_map_m_s;
     assert!(
         err.amax() < 0.05,
-        "velocity error {err:?} at t = {} ns",
+        "{via}: velocity error {err:?} at t = {} ns",
         state.t_ns
     );
 
@@ -54,17 +97,17 @@ async fn demo_descent_over_shm_gives_get_state_within_the_targets() {
         .attitude
         .as_ref()
         .and_then(|a| a.attitude.as_ref())
-        .unwrap_or_else(|| panic!("attitude is unavailable"));
+        .unwrap_or_else(|| panic!("{via}: attitude is unavailable"));
     let q = UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z));
     let angle = (q.inverse() * truth.attitude).angle().to_degrees();
-    assert!(angle < 0.02, "attitude error {angle} deg");
+    assert!(angle < 0.02, "{via}: attitude error {angle} deg");
 
     // Altitude: the height along gravity above the point the altimeter beam hits, within
     // max(0.1 m, 0.5 %).
     let h = state
         .altitude_agl_m
         .as_ref()
-        .unwrap_or_else(|| panic!("altitude is unavailable"))
+        .unwrap_or_else(|| panic!("{via}: altitude is unavailable"))
         .value;
     let truth_h = sim
         .config()
@@ -75,20 +118,20 @@ async fn demo_descent_over_shm_gives_get_state_within_the_targets() {
         .unwrap_or_else(|| panic!("the demo altimeter's beam hits the ground"));
     assert!(
         (h - truth_h).abs() < (0.005 * truth_h).max(0.1),
-        "altitude {h} m against {truth_h} m"
+        "{via}: altitude {h} m against {truth_h} m"
     );
 
     // Gravity points down, time to contact is the height over the descent rate.
     let g = vector(&state.gravity_direction_map, "gravity_direction_map");
-    assert!(g.z < -0.999999, "{g:?}");
+    assert!(g.z < -0.999999, "{via}: {g:?}");
     let ttc = state
         .time_to_contact_s
         .as_ref()
-        .unwrap_or_else(|| panic!("time to contact is unavailable"))
+        .unwrap_or_else(|| panic!("{via}: time to contact is unavailable"))
         .value;
     let expect = truth_h / -truth.velocity_map_m_s.z;
     assert!(
         (ttc - expect).abs() < 0.05 * expect,
-        "ttc {ttc} s against {expect} s"
+        "{via}: ttc {ttc} s against {expect} s"
     );
 }

@@ -5,7 +5,9 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
-use pinpoint_client::{DEFAULT_SERVER, GrpcPublisher, PerceptionClient, ShmPublisher};
+use pinpoint_client::{
+    DEFAULT_SERVER, GrpcPublisher, PerceptionClient, ShmPublisher, ShmStateSubscriber,
+};
 use pinpoint_proto::{json, v1};
 
 #[derive(Debug, Parser)]
@@ -151,7 +153,8 @@ enum Command {
     },
     /// Print ingest counters: frames accepted, rejected (per reason), dropped, per sensor.
     Stats(ServerArgs),
-    /// Stream the lander state as it changes (Ctrl-C to stop).
+    /// Stream the lander state as it changes (Ctrl-C to stop): over gRPC WatchState, or from
+    /// pinpointd's iceoryx2 state topic on the same host (--via shm).
     Watch {
         #[command(flatten)]
         server: ServerArgs,
@@ -161,6 +164,15 @@ enum Command {
         /// Stop after this many states.
         #[arg(long)]
         count: Option<u64>,
+        /// Transport: grpc (WatchState) or shm (the <prefix>/pinpoint/v1/state topic).
+        #[arg(long, value_enum, default_value = "grpc")]
+        via: Via,
+        /// iceoryx2 service-name prefix (with --via shm); must match pinpointd's ingest.shm_prefix.
+        #[arg(long, default_value = "", env = "PINPOINT_SHM_PREFIX")]
+        prefix: String,
+        /// With --via shm: how long to wait for the first state before giving up, seconds.
+        #[arg(long, default_value_t = 5.0)]
+        wait_s: f64,
     },
     /// Publish frames from a JSON-lines file: one pinpoint.v1.SensorFrame per line in protobuf's
     /// canonical JSON mapping (blank lines are skipped), or from an MCAP file (a .mcap name or
@@ -180,6 +192,64 @@ enum Command {
         #[arg(long, default_value = "", env = "PINPOINT_SHM_PREFIX")]
         prefix: String,
     },
+}
+
+/// `watch --via shm`: the newest state at most `rate_hz` times a second.
+fn watch_shm(
+    prefix: &str,
+    json_out: bool,
+    rate_hz: f64,
+    count: Option<u64>,
+    wait_s: f64,
+) -> Result<(), Failure> {
+    if !(wait_s.is_finite() && wait_s > 0.0) {
+        return Err(fail(
+            2,
+            format!("--wait-s must be a positive number, got {wait_s}"),
+        ));
+    }
+    if !(rate_hz.is_finite() && rate_hz >= 0.0) {
+        return Err(fail(
+            2,
+            format!("--rate-hz must be 0 or more, got {rate_hz}"),
+        ));
+    }
+    let subscriber = ShmStateSubscriber::new(prefix).map_err(|e| fail(3, e.to_string()))?;
+    let first_wait = std::time::Duration::from_secs_f64(wait_s);
+    let period = (rate_hz > 0.0).then(|| std::time::Duration::from_secs_f64(1.0 / rate_hz));
+    let mut n = 0u64;
+    loop {
+        let wait = if n == 0 {
+            first_wait
+        } else {
+            std::time::Duration::from_secs(3600)
+        };
+        let Some(state) = subscriber.next(wait).map_err(|e| fail(1, e.to_string()))? else {
+            if n == 0 {
+                return Err(fail(
+                    3,
+                    format!(
+                        "no state on iceoryx2 service {:?} within {wait_s} s (is pinpointd running \
+                         with pipeline.shm_state_topic and the same --prefix?)",
+                        subscriber.name()
+                    ),
+                ));
+            }
+            continue;
+        };
+        if json_out {
+            print_json("pinpoint.v1.LanderState", &state)?;
+        } else {
+            print_state(&state);
+        }
+        n += 1;
+        if count.is_some_and(|c| n >= c) {
+            return Ok(());
+        }
+        if let Some(p) = period {
+            std::thread::sleep(p);
+        }
+    }
 }
 
 /// How long `publish --via shm` keeps its ports open after the last frame.
@@ -614,6 +684,16 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             server,
             rate_hz,
             count,
+            via: Via::Shm,
+            prefix,
+            wait_s,
+        } => watch_shm(&prefix, server.json, rate_hz, count, wait_s)?,
+        Command::Watch {
+            server,
+            rate_hz,
+            count,
+            via: Via::Grpc,
+            ..
         } => {
             let mut client = PerceptionClient::connect(&server.server).await?;
             let mut stream = client.watch_state(rate_hz).await?;

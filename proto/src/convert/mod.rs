@@ -8,6 +8,7 @@
 //! - [`gate`]: the checks that need configuration or history (size limit, known sensor ids,
 //!   time going backwards), in front of both;
 //! - [`outputs`]: domain results (state, maps) -> protobuf messages;
+//! - [`shm_state`]: the lander state <-> the iceoryx2 state topic's payload;
 //! - [`to_wire`]: domain frames -> protobuf frames, for publishers;
 //! - [`check`]: the field checks the others share (finite, unit, in range).
 
@@ -17,6 +18,7 @@ mod error;
 pub mod from_shm;
 pub mod gate;
 pub mod outputs;
+pub mod shm_state;
 pub mod to_wire;
 pub mod wire;
 

@@ -52,6 +52,9 @@ pub struct IngestConfig {
 pub struct PipelineConfig {
     /// Most snapshots published per second (queries read the newest).
     pub snapshot_max_rate_hz: f64,
+    /// Publish each snapshot's lander state on the iceoryx2 topic
+    /// `<ingest.shm_prefix>/pinpoint/v1/state`.
+    pub shm_state_topic: bool,
 }
 
 /// Sensor noise and the sun, for the state estimator (the filters' IMU models are those of
@@ -128,6 +131,7 @@ impl Default for PipelineConfig {
     fn default() -> Self {
         PipelineConfig {
             snapshot_max_rate_hz: 50.0,
+            shm_state_topic: true,
         }
     }
 }

@@ -1,6 +1,6 @@
 //! The pipeline thread: drains the ingest queues in time order, feeds the stage owners and
 //! publishes an `Arc<Snapshot>` on a watch channel, at most `snapshot_max_rate_hz` times a
-//! second.
+//! second (and, when configured, the snapshot's state on the iceoryx2 state topic).
 //!
 //! Stages in this build: [`StateEstimator`] (attitude and navigation filters, Doppler, altimeter,
 //! gravity, slope and time to contact, with sensor health) and [`CellMeanDem`] (LIDAR returns
@@ -18,6 +18,7 @@ use pinpoint_core::frame::{Frame, Payload};
 use pinpoint_core::state::{StateEstimator, Unavailable};
 use pinpoint_core::terrain::CellMeanDem;
 
+use crate::api::shm_state::ShmStatePublisher;
 use crate::config::Config;
 use crate::ingest::Ingestor;
 use crate::snapshot::Snapshot;
@@ -109,17 +110,28 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
+    /// Starts the thread. With `shm_state_prefix`, each snapshot's state is also published on
+    /// that prefix's iceoryx2 state topic (set up on the thread; if that fails, the error is
+    /// logged and the pipeline runs without it).
     pub fn start(
         mut stages: Stages,
         ingestor: Arc<Ingestor>,
         snapshots: watch::Sender<Arc<Snapshot>>,
         max_rate_hz: f64,
+        shm_state_prefix: Option<String>,
         stop: Arc<AtomicBool>,
     ) -> std::io::Result<Self> {
         let min_interval = Duration::from_secs_f64(1.0 / max_rate_hz);
         let handle = std::thread::Builder::new()
             .name("pipeline".into())
             .spawn(move || {
+                let mut state_out = shm_state_prefix.and_then(|prefix| {
+                    ShmStatePublisher::new(&prefix)
+                        .inspect_err(|e| {
+                            tracing::error!("cannot publish the state over iceoryx2: {e}");
+                        })
+                        .ok()
+                });
                 let mut last_publish = Instant::now() - min_interval;
                 let mut pending = false;
                 while !stop.load(Ordering::Relaxed) {
@@ -135,8 +147,11 @@ impl Pipeline {
                     pending |= !frames.is_empty();
                     if pending && last_publish.elapsed() >= min_interval {
                         let previous = snapshots.borrow().clone();
-                        let next = stages.snapshot(&previous);
-                        snapshots.send_replace(Arc::new(next));
+                        let next = Arc::new(stages.snapshot(&previous));
+                        snapshots.send_replace(next.clone());
+                        if let Some(out) = state_out.as_mut() {
+                            out.publish(&next);
+                        }
                         last_publish = Instant::now();
                         pending = false;
                     }

@@ -54,6 +54,10 @@ pub async fn run(
         ingestor.clone(),
         snapshot_tx,
         config.pipeline.snapshot_max_rate_hz,
+        config
+            .pipeline
+            .shm_state_topic
+            .then(|| config.ingest.shm_prefix.clone()),
         threads_stop.clone(),
     )
     .context("cannot start the pipeline thread")?;

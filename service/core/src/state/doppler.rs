@@ -633,15 +633,21 @@ fn solve_inner(
         }
     }
     let mut fault_exclusions = 0;
+    // With a prior (the navigation filter's prediction), a faulty beam may be excluded down to
+    // two beams: the prior carries the third dimension, and is what singles the fault out.
+    let min_after_exclusion = if prior.is_some() { 2 } else { 3 };
     loop {
-        if rows.len() < 3 {
+        if rows.len() < 3 && (fault_exclusions == 0 || prior.is_none()) {
             return Err(DopplerError::TooFewBeams {
                 usable: rows.len(),
                 total: beams.len(),
                 excluded,
             });
         }
-        check_geometry(&rows, config.min_singular_value)?;
+        // The beams as sent must span 3-D; after a fault exclusion with a prior they need not.
+        if fault_exclusions == 0 || prior.is_none() {
+            check_geometry(&rows, config.min_singular_value)?;
+        }
         let Some(f) = fit(&rows, prior.as_ref()) else {
             // Unreachable after the geometry check with positive sigmas; kept as an error.
             return Err(DopplerError::DegenerateGeometry {
@@ -651,7 +657,7 @@ fn solve_inner(
                 used: rows.iter().map(|r| r.index).collect(),
             });
         };
-        let dof = rows.len() - 3 + if prior.is_some() { 3 } else { 0 };
+        let dof = (rows.len() + if prior.is_some() { 3 } else { 0 }).saturating_sub(3);
         let used: Vec<usize> = rows.iter().map(|r| r.index).collect();
         let solution = |chi2_threshold, status, excluded| DopplerSolution {
             velocity_body_m_s: f.x,
@@ -689,10 +695,16 @@ fn solve_inner(
                 config.max_fault_exclusions
             )));
         }
-        if rows.len() <= 3 {
-            return Err(not_isolable(
-                "only 3 beams left: excluding one would leave too few".to_owned(),
-            ));
+        if rows.len() <= min_after_exclusion {
+            return Err(not_isolable(format!(
+                "only {} beams left{}: excluding one would leave too few",
+                rows.len(),
+                if prior.is_some() {
+                    " with the prior"
+                } else {
+                    ""
+                }
+            )));
         }
         let (k, w) = isolate(&rows, &f, config.max_test_correlation).map_err(not_isolable)?;
         let row = rows.remove(k);

@@ -19,6 +19,13 @@
 //!   paper's stripes, and the newest two from different sensors give the slope by the two-line
 //!   method. Both need the pose.
 //!
+//! - Static accelerometer cross-check: while the lander is unaccelerated (the navigation
+//!   filter's speed at most `static_max_speed_m_s`, and the newest `STATIC_WINDOW` IMU samples
+//!   steady by [`gravity::is_static`]), the mean specific force is compared with `−Rᵀ g` for
+//!   the filtered attitude and the point-mass gravity ([`gravity::check_specific_force`]). A
+//!   pass marks the body-frame gravity direction `gravity_model_accel_checked`; a failure makes
+//!   the IMU degraded with the angle and magnitude found, for as long as it lasts.
+//!
 //! Frames are taken in time order (the pipeline drains its queues that way); an update at time
 //! `t` applies to the state of the newest IMU sample, at most one IMU period older.
 //!
@@ -26,7 +33,7 @@
 //! may have made it degraded (a gated update, an excluded beam, no redundancy) or failed (a
 //! rejected measurement), with the reason.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitVector3, Vector3};
 
@@ -66,6 +73,11 @@ pub struct EstimatorConfig {
     /// Two stripes further apart in time than this are not paired, ns.
     pub stripe_pair_max_gap_ns: u64,
     pub ttc: TtcConfig,
+    /// When an IMU window counts as unaccelerated, for the static gravity cross-check.
+    pub static_limits: gravity::StaticLimits,
+    /// The static cross-check applies only below this filtered speed, m/s.
+    pub static_max_speed_m_s: f64,
+    pub gravity_check: gravity::GravityCheckLimits,
 }
 
 impl Default for EstimatorConfig {
@@ -88,6 +100,9 @@ impl Default for EstimatorConfig {
             slope_fit: FitConfig::default(),
             stripe_pair_max_gap_ns: 250_000_000,
             ttc: TtcConfig::default(),
+            static_limits: gravity::StaticLimits::default(),
+            static_max_speed_m_s: 0.2,
+            gravity_check: gravity::GravityCheckLimits::default(),
         }
     }
 }
@@ -128,6 +143,20 @@ struct AltitudeFix {
     source: &'static str,
 }
 
+/// IMU samples of the static cross-check window (0.5 s at 200 Hz).
+const STATIC_WINDOW: usize = 100;
+/// The cross-check runs every this many IMU samples.
+const STATIC_CHECK_EVERY: usize = 20;
+
+/// The static accelerometer cross-check: the newest IMU samples and the newest verdict.
+#[derive(Debug, Clone, Default)]
+struct StaticCheck {
+    window: VecDeque<ImuSample>,
+    since_check: usize,
+    /// The newest verdict while the lander is static; None when it is not (or not known).
+    verdict: Option<gravity::GravityCheck>,
+}
+
 /// The stage: filters, the newest derived measurements, and sensor findings.
 #[derive(Debug, Clone)]
 pub struct StateEstimator {
@@ -140,6 +169,7 @@ pub struct StateEstimator {
     slope: Option<(u64, SlopeEstimate)>,
     stripes: BTreeMap<SensorId, (u64, Vec<Vector3<f64>>)>,
     findings: BTreeMap<SensorId, Finding>,
+    static_check: StaticCheck,
 }
 
 impl StateEstimator {
@@ -152,6 +182,7 @@ impl StateEstimator {
             ("doppler_shift_sigma_hz", config.doppler_shift_sigma_hz),
             ("altimeter_range_sigma_m", config.altimeter_range_sigma_m),
             ("sun_sensor_sigma_rad", config.sun_sensor_sigma_rad),
+            ("static_max_speed_m_s", config.static_max_speed_m_s),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(EstimatorConfigError::NotPositive { field, value });
@@ -167,6 +198,7 @@ impl StateEstimator {
             slope: None,
             stripes: BTreeMap::new(),
             findings: BTreeMap::new(),
+            static_check: StaticCheck::default(),
         })
     }
 
@@ -271,7 +303,53 @@ impl StateEstimator {
                 format!("accelerometer sample rejected: {e}"),
             ));
         }
-        None
+        self.static_cross_check(sample, &g);
+        match &self.static_check.verdict {
+            Some(check) if !check.passes => Some((
+                HealthStatus::Degraded,
+                format!(
+                    "static accelerometer cross-check failed: specific force {:.3} deg from \
+                     -g (limit {:.3} deg), {:.4} m/s^2 against {:.4} m/s^2",
+                    check.angle_rad.to_degrees(),
+                    self.config.gravity_check.max_angle_rad.to_degrees(),
+                    check.measured_magnitude_m_s2,
+                    check.predicted_magnitude_m_s2
+                ),
+            )),
+            _ => None,
+        }
+    }
+
+    /// Adds the sample to the static window and, every few samples, runs the cross-check when
+    /// the lander is unaccelerated; clears the verdict when it is not.
+    fn static_cross_check(&mut self, sample: &ImuSample, gravity_map_m_s2: &Vector3<f64>) {
+        let check = &mut self.static_check;
+        if check.window.len() == STATIC_WINDOW {
+            check.window.pop_front();
+        }
+        check.window.push_back(sample.clone());
+        check.since_check += 1;
+        if check.since_check < STATIC_CHECK_EVERY || check.window.len() < STATIC_WINDOW {
+            return;
+        }
+        check.since_check = 0;
+        let slow = self
+            .nav
+            .velocity_map_m_s()
+            .is_some_and(|v| v.norm() <= self.config.static_max_speed_m_s);
+        let steady = gravity::ImuWindowStats::from_samples(check.window.make_contiguous())
+            .ok()
+            .filter(|stats| gravity::is_static(stats, &self.config.static_limits));
+        check.verdict = match (slow, steady, self.attitude.attitude()) {
+            (true, Some(stats), Some(q)) => gravity::check_specific_force(
+                &stats.mean_specific_force_body_m_s2,
+                &q,
+                gravity_map_m_s2,
+                &self.config.gravity_check,
+            )
+            .ok(),
+            _ => None,
+        };
     }
 
     fn doppler(&mut self, epoch: &crate::frame::DopplerEpoch) -> Option<(HealthStatus, String)> {
@@ -558,9 +636,14 @@ impl StateEstimator {
             }
         };
         state.gravity_direction_body = match (&state.gravity_direction_map, &state.attitude) {
-            (Ok(g), Ok(a)) => {
-                gravity::gravity_direction_body(g, a).map_err(|e| Unavailable::new(e.to_string()))
-            }
+            (Ok(g), Ok(a)) => gravity::gravity_direction_body(g, a)
+                .map(|mut g| {
+                    if self.static_check.verdict.as_ref().is_some_and(|c| c.passes) {
+                        g.source = "gravity_model_accel_checked";
+                    }
+                    g
+                })
+                .map_err(|e| Unavailable::new(e.to_string())),
             (Err(u), _) | (_, Err(u)) => Err(u.clone()),
         };
         state.time_to_contact_s = ttc::time_to_contact(

@@ -1,10 +1,11 @@
 //! The query side: gRPC `Perception` ([`grpc`]), HTTP JSON + SSE ([`http`]) and Prometheus
-//! text ([`metrics`]). Every handler reads the newest snapshot or copies the ingest counters;
+//! text ([`metrics`]); and the one push output, the iceoryx2 state topic ([`shm_state`]). Every handler reads the newest snapshot or copies the ingest counters;
 //! none waits on the pipeline.
 
 pub mod grpc;
 pub mod http;
 pub mod metrics;
+pub mod shm_state;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
