@@ -250,4 +250,48 @@ mod tests {
             .unwrap_or_else(|| panic!("accepted"));
         assert_eq!(r.error, FrameError::Empty);
     }
+
+    #[test]
+    fn negative_time_of_flight_and_zero_quaternion_are_rejected_naming_the_field() {
+        let altimeter = |tof: f64| v1::SensorFrame {
+            frame: Some(Wire::Altimeter(v1::AltimeterFrame {
+                header: header(),
+                time_of_flight_s: tof,
+                beam_direction_body: v(0.0, 0.0, -1.0),
+            })),
+        };
+        for tof in [-3e-6, 0.0] {
+            let r = frame_from_wire(&altimeter(tof))
+                .err()
+                .unwrap_or_else(|| panic!("time of flight {tof} accepted"));
+            assert!(
+                r.error.to_string().contains("altimeter.time_of_flight_s"),
+                "{}",
+                r.error
+            );
+        }
+        assert!(frame_from_wire(&altimeter(3e-6)).is_ok());
+
+        let star = v1::SensorFrame {
+            frame: Some(Wire::StarTracker(v1::StarTrackerFrame {
+                header: header(),
+                attitude: Some(v1::Quaternion {
+                    w: 0.0,
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                }),
+                sigma_rad: 5e-5,
+            })),
+        };
+        let r = frame_from_wire(&star)
+            .err()
+            .unwrap_or_else(|| panic!("zero quaternion accepted"));
+        assert_eq!(r.error.reason_code(), "not_unit");
+        assert!(
+            r.error.to_string().contains("star_tracker.attitude"),
+            "{}",
+            r.error
+        );
+    }
 }
