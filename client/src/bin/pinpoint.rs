@@ -79,6 +79,68 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Terrain fusion on simulated worlds (1 % readings, one core): the paper's energy solved
+    /// exactly at 512^2 cold and warm-started and at 1024^2 cold, against 200 coordinate-descent
+    /// iterations. Prints JSON. Build with --release for real figures.
+    Fusion {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print JSON (the only format; accepted for symmetry with the other commands).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum EvalCommand {
+    /// Sample a truth DEM sparsely (--fraction of its valid cells, Gaussian noise --noise-m),
+    /// fuse the readings with the image, and score the map on every valid cell. Prints one JSON
+    /// object (method, rows, cols, readings, rmse_init_m, rmse_m, mae_m, rel_err, solve_ms,
+    /// iterations, ...). The image is resampled to the grid when the sizes differ.
+    Fusion {
+        /// Truth DEM, a GeoTIFF.
+        #[arg(long)]
+        truth: PathBuf,
+        /// Band of the truth holding elevations (bands count from 0).
+        #[arg(long, default_value_t = 0)]
+        band: usize,
+        /// The image of the same extent (PNG, grey or colour).
+        #[arg(long)]
+        image: PathBuf,
+        #[arg(long, default_value_t = 0.01)]
+        fraction: f64,
+        #[arg(long, default_value_t = 0.0)]
+        noise_m: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, value_enum, default_value = "exact")]
+        method: FusionMethod,
+        /// Coordinate-descent sweeps of --method paper.
+        #[arg(long, default_value_t = 200)]
+        iterations: usize,
+        /// The paper's LIDAR weight k.
+        #[arg(long, default_value_t = 0.9)]
+        lidar_weight: f64,
+        /// The paper's image weight.
+        #[arg(long, default_value_t = 0.1)]
+        image_weight: f64,
+        /// c in exp(-c |x_i - x_j|), image values in [0, 1].
+        #[arg(long, default_value_t = 10.0)]
+        contrast: f64,
+        /// Print JSON (the only format; accepted for symmetry with the other commands).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum FusionMethod {
+    /// The paper's four-direction inverse-distance initialisation alone.
+    Interp,
+    /// The paper: that initialisation, then --iterations coordinate-descent sweeps.
+    Paper,
+    /// The paper's energy solved exactly (multigrid-preconditioned CG, relative residual 1e-6).
+    Exact,
 }
 
 #[derive(Debug, Subcommand)]
@@ -105,6 +167,9 @@ enum Command {
     /// Measure speed; print JSON figures.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Measure accuracy against ground truth; print JSON figures.
+    #[command(subcommand)]
+    Eval(EvalCommand),
     /// Fly a simulated descent (pinpoint-sim) and publish every frame as the acquisition
     /// processes would: over iceoryx2 (`--via shm`), over gRPC (`--via grpc`), into a
     /// JSON-lines file for `pinpoint publish` (`--via jsonl:OUT`, `-` for standard output), or
@@ -608,6 +673,46 @@ async fn run(cli: Cli) -> Result<(), Failure> {
         }) => {
             let figures = pinpoint_client::bench_state::state(seed, runs, log_dir.as_deref())
                 .map_err(|e| fail(1, e.to_string()))?;
+            println!("{figures}");
+        }
+        Command::Bench(BenchCommand::Fusion { seed, json: _ }) => {
+            let figures = pinpoint_client::fusion_eval::bench_fusion(seed)
+                .map_err(|e| fail(1, e.to_string()))?;
+            println!("{figures}");
+        }
+        Command::Eval(EvalCommand::Fusion {
+            truth,
+            band,
+            image,
+            fraction,
+            noise_m,
+            seed,
+            method,
+            iterations,
+            lidar_weight,
+            image_weight,
+            contrast,
+            json: _,
+        }) => {
+            use pinpoint_client::fusion_eval::{EvalError, Method, eval_fusion};
+            let params = pinpoint_core::terrain::fusion::PaperParams {
+                lidar_weight,
+                image_weight,
+                contrast,
+                ..Default::default()
+            };
+            let method = match method {
+                FusionMethod::Interp => Method::Interp,
+                FusionMethod::Paper => Method::Paper,
+                FusionMethod::Exact => Method::Exact,
+            };
+            let figures = eval_fusion(
+                &truth, band, &image, fraction, noise_m, seed, method, iterations, &params,
+            )
+            .map_err(|e| match e {
+                EvalError::Fusion(_) => fail(1, e.to_string()),
+                _ => fail(2, e.to_string()),
+            })?;
             println!("{figures}");
         }
         Command::Bench(BenchCommand::Sim {

@@ -2,8 +2,11 @@
 //!
 //! - [`grid`]: the geometry of a map-frame grid and index <-> coordinate math.
 //! - [`cell_mean`]: the simplest real DEM, the mean of the LIDAR returns in each cell.
+//! - [`fusion`]: LIDAR + camera fusion by the seed paper's MRF, solved by coordinate descent
+//!   or exactly (multigrid-preconditioned CG).
 
 pub mod cell_mean;
+pub mod fusion;
 pub mod grid;
 
 pub use cell_mean::CellMeanDem;

@@ -1,0 +1,393 @@
+//! `pinpoint eval fusion` and `pinpoint bench fusion`: terrain fusion scored against a truth
+//! DEM.
+//!
+//! A case is a truth DEM (NaN where it has no data) and an image registered to its grid. The
+//! truth is sampled sparsely (`fraction` of its valid cells, chosen by a seeded shuffle, plus
+//! Gaussian noise of `noise_m`), the readings are fused, and the result is scored on every
+//! valid cell: RMSE and MAE in metres, and `rel_err`, the MAE over the truth's range (the
+//! paper's "average error" in per cent is `100 * rel_err`).
+//!
+//! Methods: `interp` (the paper's four-direction initialisation alone), `paper` (that, then
+//! `iterations` coordinate-descent sweeps, 200 by default as in the paper) and `exact` (the
+//! same energy solved to a relative residual of 1e-6 by multigrid-preconditioned CG).
+
+use std::path::Path;
+use std::time::Instant;
+
+use pinpoint_core::frame::Pixels;
+use pinpoint_core::terrain::GridGeometry;
+use pinpoint_core::terrain::fusion::{
+    FusionError, MrfSystem, PaperParams, Reading, coordinate_descent, init::paper_init, multigrid,
+};
+use pinpoint_sim::io::{self, GrayImage};
+use pinpoint_sim::{Terrain, TerrainParams};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// Relative residual of the exact solve.
+pub const EXACT_TOLERANCE: f64 = 1e-6;
+/// CG iteration limit of the exact solve.
+const EXACT_MAX_ITERATIONS: usize = 500;
+
+/// Why an evaluation could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Io(#[from] io::IoError),
+    #[error("{path}: has no band {band} (it has {bands}; bands count from 0)")]
+    NoBand {
+        path: String,
+        band: usize,
+        bands: usize,
+    },
+    #[error("{0}")]
+    Input(String),
+    #[error("fusion: {0}")]
+    Fusion(#[from] FusionError),
+}
+
+/// The fusion methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    Interp,
+    Paper,
+    Exact,
+}
+
+impl Method {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Interp => "interp",
+            Method::Paper => "paper",
+            Method::Exact => "exact",
+        }
+    }
+}
+
+/// A truth DEM and its image on the same grid.
+#[derive(Debug, Clone)]
+pub struct Case {
+    pub rows: usize,
+    pub cols: usize,
+    /// Elevation per cell, NaN where the truth has none.
+    pub truth_m: Vec<f64>,
+    /// Image values in [0, 1], one per cell.
+    pub image: Vec<f32>,
+}
+
+/// An image resampled to `rows x cols` by area averaging (each cell takes the mean of the
+/// source pixels it covers, at least the one under its centre), scaled to [0, 1].
+pub fn resample_image(image: &GrayImage, rows: usize, cols: usize) -> Vec<f32> {
+    let (w, h) = (image.width, image.height);
+    let (scale, value): (f32, Box<dyn Fn(usize) -> f32>) = match &image.pixels {
+        Pixels::Gray8(p) => (
+            255.0,
+            Box::new(move |i| p.get(i).map_or(0.0, |v| f32::from(*v))),
+        ),
+        Pixels::Gray16(p) => (
+            65535.0,
+            Box::new(move |i| p.get(i).map_or(0.0, |v| f32::from(*v))),
+        ),
+    };
+    let mut out = Vec::with_capacity(rows * cols);
+    for r in 0..rows {
+        let y0 = r * h / rows;
+        let y1 = ((r + 1) * h / rows).max(y0 + 1).min(h);
+        for c in 0..cols {
+            let x0 = c * w / cols;
+            let x1 = ((c + 1) * w / cols).max(x0 + 1).min(w);
+            let mut sum = 0.0;
+            let mut n = 0usize;
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    sum += value(y * w + x);
+                    n += 1;
+                }
+            }
+            out.push(if n > 0 { sum / n as f32 / scale } else { 0.0 });
+        }
+    }
+    out
+}
+
+/// A case from a GeoTIFF band and a PNG image.
+pub fn load_case(truth: &Path, band: usize, image: &Path) -> Result<Case, EvalError> {
+    let raster = io::read_geotiff(truth)?;
+    let values = raster.band(band).ok_or_else(|| EvalError::NoBand {
+        path: truth.display().to_string(),
+        band,
+        bands: raster.bands.len(),
+    })?;
+    let (rows, cols) = (raster.geometry.rows, raster.geometry.cols);
+    let img = io::read_png(image)?;
+    Ok(Case {
+        rows,
+        cols,
+        truth_m: values.iter().map(|v| f64::from(*v)).collect(),
+        image: resample_image(&img, rows, cols),
+    })
+}
+
+/// `fraction` of the valid cells (at least one), shuffled by `seed`, with N(0, noise_m²).
+pub fn sample_readings(
+    case: &Case,
+    fraction: f64,
+    noise_m: f64,
+    seed: u64,
+) -> Result<Vec<Reading>, EvalError> {
+    if !(fraction.is_finite() && fraction > 0.0 && fraction <= 1.0) {
+        return Err(EvalError::Input(format!(
+            "--fraction must be in (0, 1], got {fraction}"
+        )));
+    }
+    if !(noise_m.is_finite() && noise_m >= 0.0) {
+        return Err(EvalError::Input(format!(
+            "--noise-m must be 0 or more, got {noise_m}"
+        )));
+    }
+    let mut valid: Vec<usize> = (0..case.truth_m.len())
+        .filter(|&i| case.truth_m.get(i).is_some_and(|v| v.is_finite()))
+        .collect();
+    if valid.is_empty() {
+        return Err(EvalError::Input("the truth has no valid cell".into()));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    valid.shuffle(&mut rng);
+    let n = ((valid.len() as f64 * fraction).round() as usize).max(1);
+    let noise = Normal::new(0.0, noise_m.max(1e-300))
+        .map_err(|e| EvalError::Input(format!("noise: {e}")))?;
+    Ok(valid
+        .into_iter()
+        .take(n)
+        .map(|i| Reading {
+            row: i / case.cols,
+            col: i % case.cols,
+            elevation_m: case.truth_m.get(i).copied().unwrap_or(0.0)
+                + if noise_m > 0.0 {
+                    noise.sample(&mut rng)
+                } else {
+                    0.0
+                },
+        })
+        .collect())
+}
+
+/// Errors of a map against the truth, on the truth's valid cells.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Score {
+    pub rmse_m: f64,
+    pub mae_m: f64,
+    pub rel_err: f64,
+}
+
+pub fn score(case: &Case, map: &[f64]) -> Score {
+    let (mut sq, mut abs, mut n) = (0.0, 0.0, 0usize);
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for (t, y) in case.truth_m.iter().zip(map) {
+        if !t.is_finite() {
+            continue;
+        }
+        let e = y - t;
+        sq += e * e;
+        abs += e.abs();
+        n += 1;
+        lo = lo.min(*t);
+        hi = hi.max(*t);
+    }
+    let n = n.max(1) as f64;
+    let mae = abs / n;
+    Score {
+        rmse_m: (sq / n).sqrt(),
+        mae_m: mae,
+        rel_err: mae / (hi - lo).max(f64::MIN_POSITIVE),
+    }
+}
+
+/// One fused map.
+#[derive(Debug, Clone)]
+pub struct Fused {
+    pub init: Vec<f64>,
+    pub map: Vec<f64>,
+    pub solve_ms: f64,
+    pub iterations: usize,
+    pub relative_residual: f64,
+}
+
+/// Fuses the readings by `method`.
+pub fn fuse(
+    case: &Case,
+    readings: &[Reading],
+    method: Method,
+    iterations: usize,
+    params: &PaperParams,
+) -> Result<Fused, EvalError> {
+    let init = paper_init(case.rows, case.cols, readings)?;
+    let system = MrfSystem::paper(case.rows, case.cols, readings, Some(&case.image), params)?;
+    let t0 = Instant::now();
+    let (map, iterations, relative_residual) = match method {
+        Method::Interp => (init.clone(), 0, system.relative_residual(&init)?),
+        Method::Paper => {
+            let mut y = init.clone();
+            coordinate_descent(&system, &mut y, iterations)?;
+            let rr = system.relative_residual(&y)?;
+            (y, iterations, rr)
+        }
+        Method::Exact => {
+            let s = multigrid::solve(&system, None, EXACT_TOLERANCE, EXACT_MAX_ITERATIONS)?;
+            (s.elevation_m, s.iterations, s.relative_residual)
+        }
+    };
+    let solve_ms = t0.elapsed().as_secs_f64() * 1e3;
+    if map.iter().any(|v| !v.is_finite()) {
+        return Err(EvalError::Input(format!(
+            "{} produced a non-finite cell",
+            method.as_str()
+        )));
+    }
+    Ok(Fused {
+        init,
+        map,
+        solve_ms,
+        iterations,
+        relative_residual,
+    })
+}
+
+/// `pinpoint eval fusion`: one JSON object.
+#[allow(clippy::too_many_arguments)]
+pub fn eval_fusion(
+    truth: &Path,
+    band: usize,
+    image: &Path,
+    fraction: f64,
+    noise_m: f64,
+    seed: u64,
+    method: Method,
+    iterations: usize,
+    params: &PaperParams,
+) -> Result<serde_json::Value, EvalError> {
+    let case = load_case(truth, band, image)?;
+    let readings = sample_readings(&case, fraction, noise_m, seed)?;
+    let fused = fuse(&case, &readings, method, iterations, params)?;
+    let init = score(&case, &fused.init);
+    let s = score(&case, &fused.map);
+    Ok(serde_json::json!({
+        "method": method.as_str(),
+        "truth": truth.display().to_string(),
+        "band": band,
+        "image": image.display().to_string(),
+        "rows": case.rows,
+        "cols": case.cols,
+        "readings": readings.len(),
+        "fraction": fraction,
+        "noise_m": noise_m,
+        "seed": seed,
+        "rmse_init_m": init.rmse_m,
+        "rmse_m": s.rmse_m,
+        "mae_m": s.mae_m,
+        "rel_err": s.rel_err,
+        "solve_ms": fused.solve_ms,
+        "iterations": fused.iterations,
+        "relative_residual": fused.relative_residual,
+        "params": {
+            "lidar_weight": params.lidar_weight,
+            "image_weight": params.image_weight,
+            "contrast": params.contrast,
+            "weight_floor": params.weight_floor,
+        },
+        "profile": if cfg!(debug_assertions) { "debug" } else { "release" },
+    }))
+}
+
+/// A simulated single-sun world of `side x side` cells of `cell_m` with its Lambert image.
+pub fn simulated_case(seed: u64, side: usize, cell_m: f64) -> Result<Case, EvalError> {
+    let terrain = Terrain::new(seed, TerrainParams::default());
+    let grid = GridGeometry::centred(0.0, 0.0, cell_m, side, side)
+        .map_err(|e| EvalError::Input(e.to_string()))?;
+    let layers = pinpoint_sim::truth::render(&terrain, &grid)
+        .map_err(|e| EvalError::Input(e.to_string()))?;
+    let sun = pinpoint_sim::Sun::default().direction_map();
+    let mut image = Vec::with_capacity(grid.len());
+    for row in 0..grid.rows {
+        for col in 0..grid.cols {
+            let (e, n) = grid.cell_centre(row, col);
+            let normal = terrain.normal(e, n);
+            image.push(((normal.dot(&sun).max(0.0)) / 0.3).min(1.0) as f32);
+        }
+    }
+    Ok(Case {
+        rows: side,
+        cols: side,
+        truth_m: layers.elevation_m.iter().map(|v| f64::from(*v)).collect(),
+        image,
+    })
+}
+
+fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
+    let t0 = Instant::now();
+    let out = f();
+    (out, t0.elapsed().as_secs_f64() * 1e3)
+}
+
+/// `pinpoint bench fusion`: solve times and errors on simulated worlds, one core.
+pub fn bench_fusion(seed: u64) -> Result<serde_json::Value, EvalError> {
+    let params = PaperParams::default();
+    let case512 = simulated_case(seed, 512, 1.0)?;
+    let readings = sample_readings(&case512, 0.01, 0.0, seed)?;
+    let system = MrfSystem::paper(512, 512, &readings, Some(&case512.image), &params)?;
+
+    let (cold, cold_ms) =
+        timed(|| multigrid::solve(&system, None, EXACT_TOLERANCE, EXACT_MAX_ITERATIONS));
+    let cold = cold?;
+    // A small update: 1 % more readings, warm-started from the previous map.
+    let more = sample_readings(&case512, 0.0101, 0.0, seed)?;
+    let system2 = MrfSystem::paper(512, 512, &more, Some(&case512.image), &params)?;
+    let (warm, warm_ms) = timed(|| {
+        multigrid::solve(
+            &system2,
+            Some(&cold.elevation_m),
+            EXACT_TOLERANCE,
+            EXACT_MAX_ITERATIONS,
+        )
+    });
+    let warm = warm?;
+
+    let init = paper_init(512, 512, &readings)?;
+    let mut cd = init.clone();
+    let ((), cd_ms) = timed(|| {
+        let _ = coordinate_descent(&system, &mut cd, 200);
+    });
+
+    let case1024 = simulated_case(seed, 1024, 0.5)?;
+    let readings1024 = sample_readings(&case1024, 0.01, 0.0, seed)?;
+    let system1024 = MrfSystem::paper(1024, 1024, &readings1024, Some(&case1024.image), &params)?;
+    let (cold1024, cold1024_ms) =
+        timed(|| multigrid::solve(&system1024, None, EXACT_TOLERANCE, EXACT_MAX_ITERATIONS));
+    let cold1024 = cold1024?;
+
+    Ok(serde_json::json!({
+        "bench": "fusion",
+        "profile": if cfg!(debug_assertions) { "debug" } else { "release" },
+        "seed": seed,
+        "fraction": 0.01,
+        "paper_exact_512_cold_ms": cold_ms,
+        "paper_exact_512_cold_iterations": cold.iterations,
+        "paper_exact_512_warm_ms": warm_ms,
+        "paper_exact_512_warm_iterations": warm.iterations,
+        "paper_exact_1024_cold_ms": cold1024_ms,
+        "paper_exact_1024_cold_iterations": cold1024.iterations,
+        "cd200_512_ms": cd_ms,
+        "cd200_rmse_m": score(&case512, &cd).rmse_m,
+        "cd200_relative_residual": system.relative_residual(&cd)?,
+        "exact_rmse_m": score(&case512, &cold.elevation_m).rmse_m,
+        "interp_rmse_m": score(&case512, &init).rmse_m,
+        "exact_over_cd200_speed": cd_ms / cold_ms,
+        "targets": {
+            "paper_exact_512_cold_ms": 40,
+            "paper_exact_512_warm_ms": 10,
+            "paper_exact_1024_cold_ms": 200,
+        },
+    }))
+}

@@ -1,0 +1,449 @@
+//! Terrain fusion: sparse LIDAR elevations and a camera image into a dense DEM, by the seed
+//! paper's Markov Random Field (after Diebel & Thrun).
+//!
+//! # The paper's energy
+//!
+//! Over a grid of cells `i` with elevations `y`, readings `z_i` on the cells `L` that have one,
+//! and image values `x_i` (registered to the grid, scaled to [0, 1]):
+//!
+//! `E(y) = Σ_{i∈L} k (y_i − z_i)² + λ Σ_i Σ_{j∈N(i)} w_ij (y_i − y_j)²`
+//!
+//! with 4-neighbourhoods `N(i)`, the LIDAR weight `k` and the image weight `λ` (the paper's
+//! Appendix D1 varies the two, summing to 1), and the pixel correlation
+//! `w_ij = q_ij · exp(−c |x_i − x_j|)`. The shading coefficient `q(x) = 2 / (1 + exp(−x/p)) − 1`,
+//! `p` the 5 % quantile of the image, is near 0 for shaded pixels; an edge takes the smaller
+//! `q` of its two ends (`q_ij = min(q_i, q_j)`: an edge touching a shaded pixel barely
+//! couples). Every `w_ij` is floored at `weight_floor` so that the system stays positive
+//! definite wherever the image is dark. Without an image, `w_ij = 1` (a membrane).
+//!
+//! Each unordered edge appears twice in the double sum, so `∂E/∂y = 0` is the sparse SPD system
+//! `(K + 2λ L_w) y = K z`: `K` diagonal (`k` times the number of readings in the cell), `L_w`
+//! the graph Laplacian with edge weights `w_ij`. [`MrfSystem`] holds it with the factor `2λ`
+//! folded into the edge weights.
+//!
+//! # Solvers
+//!
+//! - [`coordinate_descent`]: the paper's Gauss-Seidel sweeps, `N` of them (lexicographic
+//!   order), from the paper's initialisation [`init::paper_init`].
+//! - [`multigrid::solve`]: the same system solved exactly (relative residual ≤ 1e-6) by
+//!   flexible conjugate gradients preconditioned with an aggregation multigrid K-cycle, cold
+//!   or warm started from a previous map.
+//!
+//! Readings are given per cell ([`Reading`]); several in one cell are averaged (the energy is
+//! the same up to a constant, with `k` times their count).
+
+// Every array of a system is `rows * cols` long, which its constructor ensures, and every
+// index below is a cell or neighbour index inside that grid; no index comes from input (the
+// readings are checked first). Indexing keeps the hot loops plain; see ARCHITECTURE.md.
+#![allow(clippy::indexing_slicing)]
+
+pub mod init;
+pub mod multigrid;
+
+/// One LIDAR elevation on a grid cell.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reading {
+    pub row: usize,
+    pub col: usize,
+    pub elevation_m: f64,
+}
+
+/// Why fusion cannot run. Names the input and what is wrong with it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FusionError {
+    #[error("grid is {rows} x {cols}: both sides must be at least 2")]
+    GridTooSmall { rows: usize, cols: usize },
+    #[error("no readings on the grid: a DEM needs at least one elevation")]
+    NoReadings,
+    #[error("reading {index} at row {row}, col {col} is outside the {rows} x {cols} grid")]
+    ReadingOutside {
+        index: usize,
+        row: usize,
+        col: usize,
+        rows: usize,
+        cols: usize,
+    },
+    #[error("reading {index} elevation is not finite ({value})")]
+    ReadingNotFinite { index: usize, value: f64 },
+    #[error("image has {got} pixels, the {rows} x {cols} grid needs {expected}")]
+    ImageSize {
+        got: usize,
+        expected: usize,
+        rows: usize,
+        cols: usize,
+    },
+    #[error("parameter {field} is {value}: {expected}")]
+    Parameter {
+        field: &'static str,
+        value: f64,
+        expected: &'static str,
+    },
+    #[error("initial map has {got} cells, the grid has {expected}")]
+    InitialSize { got: usize, expected: usize },
+}
+
+/// The paper's parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PaperParams {
+    /// `k`, the LIDAR weight.
+    pub lidar_weight: f64,
+    /// `λ`, the image (smoothness) weight.
+    pub image_weight: f64,
+    /// `c` in `exp(−c |x_i − x_j|)`, for image values in [0, 1].
+    pub contrast: f64,
+    /// Smallest `w_ij`.
+    pub weight_floor: f64,
+}
+
+impl Default for PaperParams {
+    /// A row of the paper's Appendix D1 (LIDAR weight 0.9, image weight 0.1), with a contrast
+    /// of 10 per unit of image value and a floor of 1e-3. On aristarchus_imp (1 % readings)
+    /// the exact solve's RMSE is 3.1 m with the 0.5 / 0.5 row and 2.0 m with this one; with a
+    /// ratio of 100 it is 1.8 m, so the readings should bind.
+    fn default() -> Self {
+        PaperParams {
+            lidar_weight: 0.9,
+            image_weight: 0.1,
+            contrast: 10.0,
+            weight_floor: 1e-3,
+        }
+    }
+}
+
+impl PaperParams {
+    fn check(&self) -> Result<(), FusionError> {
+        let positive = "must be finite and positive";
+        for (field, value, ok) in [
+            ("lidar_weight", self.lidar_weight, self.lidar_weight > 0.0),
+            ("image_weight", self.image_weight, self.image_weight > 0.0),
+            ("contrast", self.contrast, self.contrast >= 0.0),
+            ("weight_floor", self.weight_floor, self.weight_floor > 0.0),
+        ] {
+            if !(value.is_finite() && ok) {
+                return Err(FusionError::Parameter {
+                    field,
+                    value,
+                    expected: positive,
+                });
+            }
+        }
+        if self.weight_floor > 1.0 {
+            return Err(FusionError::Parameter {
+                field: "weight_floor",
+                value: self.weight_floor,
+                expected: "must be at most 1 (the largest w_ij)",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The sparse SPD system `A y = b` of an MRF energy on a grid: `A = D + L`, `D` the data
+/// weights, `L` the weighted graph Laplacian of the 4-neighbour edges.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MrfSystem {
+    rows: usize,
+    cols: usize,
+    /// Data weight per cell (0 where there is no reading).
+    data_weight: Vec<f64>,
+    /// Mean reading per cell (0 where there is none; unused there).
+    data_target: Vec<f64>,
+    /// Weight of the edge (r, c)–(r, c+1) at index `r * cols + c` (0 in the last column).
+    weight_east: Vec<f64>,
+    /// Weight of the edge (r, c)–(r+1, c) at index `r * cols + c` (0 in the last row).
+    weight_south: Vec<f64>,
+}
+
+/// Checks the readings and returns per-cell (count, sum).
+fn accumulate(
+    rows: usize,
+    cols: usize,
+    readings: &[Reading],
+) -> Result<(Vec<u32>, Vec<f64>), FusionError> {
+    if rows < 2 || cols < 2 {
+        return Err(FusionError::GridTooSmall { rows, cols });
+    }
+    if readings.is_empty() {
+        return Err(FusionError::NoReadings);
+    }
+    let mut count = vec![0u32; rows * cols];
+    let mut sum = vec![0.0; rows * cols];
+    for (index, r) in readings.iter().enumerate() {
+        if r.row >= rows || r.col >= cols {
+            return Err(FusionError::ReadingOutside {
+                index,
+                row: r.row,
+                col: r.col,
+                rows,
+                cols,
+            });
+        }
+        if !r.elevation_m.is_finite() {
+            return Err(FusionError::ReadingNotFinite {
+                index,
+                value: r.elevation_m,
+            });
+        }
+        let i = r.row * cols + r.col;
+        if let (Some(c), Some(s)) = (count.get_mut(i), sum.get_mut(i)) {
+            *c += 1;
+            *s += r.elevation_m;
+        }
+    }
+    Ok((count, sum))
+}
+
+/// The shading coefficient of every pixel: `q = 2 / (1 + exp(−x/p)) − 1`, `p` the 5 % quantile
+/// of the image, floored at 1e-6 so that a mostly black image still gives finite `q` (0 for a
+/// black pixel). Non-finite pixels count as black.
+pub fn shading_coefficients(image: &[f32]) -> Vec<f64> {
+    let mut sorted: Vec<f32> = image.iter().copied().filter(|v| v.is_finite()).collect();
+    sorted.sort_by(f32::total_cmp);
+    let p = sorted
+        .get(((sorted.len() as f64) * 0.05) as usize)
+        .map_or(0.0, |v| f64::from(*v))
+        .max(1e-6);
+    image
+        .iter()
+        .map(|&x| {
+            let x = if x.is_finite() {
+                f64::from(x).max(0.0)
+            } else {
+                0.0
+            };
+            2.0 / (1.0 + (-x / p).exp()) - 1.0
+        })
+        .collect()
+}
+
+impl MrfSystem {
+    /// The paper's system for `readings` and, optionally, an image registered to the grid
+    /// (row-major, `rows * cols` values in [0, 1]; non-finite pixels count as dark).
+    pub fn paper(
+        rows: usize,
+        cols: usize,
+        readings: &[Reading],
+        image: Option<&[f32]>,
+        params: &PaperParams,
+    ) -> Result<MrfSystem, FusionError> {
+        params.check()?;
+        let (count, sum) = accumulate(rows, cols, readings)?;
+        let n = rows * cols;
+        if let Some(img) = image
+            && img.len() != n
+        {
+            return Err(FusionError::ImageSize {
+                got: img.len(),
+                expected: n,
+                rows,
+                cols,
+            });
+        }
+        let data_weight: Vec<f64> = count
+            .iter()
+            .map(|&c| params.lidar_weight * f64::from(c))
+            .collect();
+        let data_target: Vec<f64> = count
+            .iter()
+            .zip(&sum)
+            .map(|(&c, &s)| if c > 0 { s / f64::from(c) } else { 0.0 })
+            .collect();
+        let scale = 2.0 * params.image_weight;
+        let mut weight_east = vec![0.0; n];
+        let mut weight_south = vec![0.0; n];
+        match image {
+            None => {
+                for r in 0..rows {
+                    for c in 0..cols {
+                        let i = r * cols + c;
+                        if c + 1 < cols {
+                            weight_east[i] = scale;
+                        }
+                        if r + 1 < rows {
+                            weight_south[i] = scale;
+                        }
+                    }
+                }
+            }
+            Some(img) => {
+                let q = shading_coefficients(img);
+                let x = |i: usize| {
+                    img.get(i)
+                        .map_or(0.0, |v| if v.is_finite() { f64::from(*v) } else { 0.0 })
+                };
+                let qv = |i: usize| q.get(i).copied().unwrap_or(0.0);
+                let w = |i: usize, j: usize| {
+                    let raw = qv(i).min(qv(j)) * (-params.contrast * (x(i) - x(j)).abs()).exp();
+                    scale * raw.max(params.weight_floor)
+                };
+                for r in 0..rows {
+                    for c in 0..cols {
+                        let i = r * cols + c;
+                        if c + 1 < cols {
+                            weight_east[i] = w(i, i + 1);
+                        }
+                        if r + 1 < rows {
+                            weight_south[i] = w(i, i + cols);
+                        }
+                    }
+                }
+            }
+        }
+        Ok(MrfSystem {
+            rows,
+            cols,
+            data_weight,
+            data_target,
+            weight_east,
+            weight_south,
+        })
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    pub fn len(&self) -> usize {
+        self.rows * self.cols
+    }
+
+    fn check_len(&self, got: usize) -> Result<(), FusionError> {
+        if got == self.len() {
+            Ok(())
+        } else {
+            Err(FusionError::InitialSize {
+                got,
+                expected: self.len(),
+            })
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The right-hand side `K z`.
+    pub fn rhs(&self) -> Vec<f64> {
+        self.data_weight
+            .iter()
+            .zip(&self.data_target)
+            .map(|(k, z)| k * z)
+            .collect()
+    }
+
+    /// The diagonal of `A`.
+    pub fn diagonal(&self) -> Vec<f64> {
+        let (rows, cols) = (self.rows, self.cols);
+        let mut d = self.data_weight.clone();
+        for r in 0..rows {
+            for c in 0..cols {
+                let i = r * cols + c;
+                let e = self.weight_east[i];
+                let s = self.weight_south[i];
+                d[i] += e + s;
+                if c + 1 < cols {
+                    d[i + 1] += e;
+                }
+                if r + 1 < rows {
+                    d[i + cols] += s;
+                }
+            }
+        }
+        d
+    }
+
+    /// `out = A x` (both `rows * cols` long).
+    pub(crate) fn apply(&self, x: &[f64], out: &mut [f64]) {
+        let (rows, cols) = (self.rows, self.cols);
+        for (o, (k, xi)) in out.iter_mut().zip(self.data_weight.iter().zip(x)) {
+            *o = k * xi;
+        }
+        for r in 0..rows {
+            let base = r * cols;
+            for c in 0..cols {
+                let i = base + c;
+                if c + 1 < cols {
+                    let e = self.weight_east[i];
+                    let d = e * (x[i] - x[i + 1]);
+                    out[i] += d;
+                    out[i + 1] -= d;
+                }
+                if r + 1 < rows {
+                    let s = self.weight_south[i];
+                    let d = s * (x[i] - x[i + cols]);
+                    out[i] += d;
+                    out[i + cols] -= d;
+                }
+            }
+        }
+    }
+
+    /// The paper's energy `E(y)` (with the factor 2 of the double sum).
+    pub fn energy(&self, y: &[f64]) -> Result<f64, FusionError> {
+        self.check_len(y.len())?;
+        let mut e = 0.0;
+        for i in 0..self.len() {
+            let k = self.data_weight[i];
+            if k > 0.0 {
+                e += k * (y[i] - self.data_target[i]).powi(2);
+            }
+            if (i % self.cols) + 1 < self.cols {
+                e += self.weight_east[i] * (y[i] - y[i + 1]).powi(2);
+            }
+            if i + self.cols < self.len() {
+                e += self.weight_south[i] * (y[i] - y[i + self.cols]).powi(2);
+            }
+        }
+        Ok(e)
+    }
+
+    /// `‖b − A y‖ / ‖b‖`.
+    pub fn relative_residual(&self, y: &[f64]) -> Result<f64, FusionError> {
+        self.check_len(y.len())?;
+        let b = self.rhs();
+        let mut ay = vec![0.0; self.len()];
+        self.apply(y, &mut ay);
+        let num: f64 = b.iter().zip(&ay).map(|(b, a)| (b - a).powi(2)).sum();
+        let den: f64 = b.iter().map(|b| b * b).sum();
+        Ok((num / den.max(f64::MIN_POSITIVE)).sqrt())
+    }
+}
+
+/// The paper's coordinate descent: `iterations` lexicographic Gauss-Seidel sweeps on `y`
+/// (each cell set to the minimiser of the energy with its neighbours held).
+pub fn coordinate_descent(
+    system: &MrfSystem,
+    y: &mut [f64],
+    iterations: usize,
+) -> Result<(), FusionError> {
+    system.check_len(y.len())?;
+    let (rows, cols) = (system.rows, system.cols);
+    let diag = system.diagonal();
+    let b = system.rhs();
+    for _ in 0..iterations {
+        for r in 0..rows {
+            for c in 0..cols {
+                let i = r * cols + c;
+                let mut s = b[i];
+                if c > 0 {
+                    s += system.weight_east[i - 1] * y[i - 1];
+                }
+                if c + 1 < cols {
+                    s += system.weight_east[i] * y[i + 1];
+                }
+                if r > 0 {
+                    s += system.weight_south[i - cols] * y[i - cols];
+                }
+                if r + 1 < rows {
+                    s += system.weight_south[i] * y[i + cols];
+                }
+                y[i] = s / diag[i];
+            }
+        }
+    }
+    Ok(())
+}
