@@ -107,10 +107,13 @@ enum EvalCommand {
         /// The image of the same extent (PNG, grey or colour).
         #[arg(long)]
         image: PathBuf,
+        /// Share of the truth's valid cells sampled as readings, (0, 1].
         #[arg(long, default_value_t = 0.01)]
         fraction: f64,
+        /// 1-sigma Gaussian noise added to each reading, m.
         #[arg(long, default_value_t = 0.0)]
         noise_m: f64,
+        /// Seed of the sampling and the noise.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         #[arg(long, value_enum, default_value = "exact")]
