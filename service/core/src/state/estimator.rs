@@ -590,7 +590,7 @@ impl StateEstimator {
                 Some((value, covariance)) => Ok(VectorEstimate {
                     value,
                     covariance: Some(covariance),
-                    source: "nav_filter",
+                    source: "nav_ekf",
                 }),
                 None => Err(Unavailable::new("no velocity estimate yet")),
             },
