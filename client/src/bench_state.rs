@@ -38,7 +38,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use pinpoint_core::frame::{Frame, Payload};
 use pinpoint_core::state::attitude::AttitudeFilter;
 use pinpoint_core::state::doppler::chi_square_quantile;
-use pinpoint_core::state::{EstimatorConfig, SensorSpec, StateEstimator};
+use pinpoint_core::state::{EstimatorConfig, StateEstimator};
 use pinpoint_sim::{DemoConfig, DemoSim};
 
 /// Errors are measured from this mission time on, s (filters converge first).
@@ -138,15 +138,7 @@ pub fn state(
             .map_or(60_000_000_000, |w| (w.t_s * 1e9) as u64);
         duration_s = end_ns as f64 * 1e-9;
         let mut sim = DemoSim::new(config);
-        let specs: Vec<SensorSpec> = sim
-            .sensor_list()
-            .into_iter()
-            .map(|(id, kind, period_ns)| SensorSpec {
-                id,
-                kind,
-                stale_after_ns: period_ns.saturating_mul(3),
-            })
-            .collect();
+        let specs = sim.sensor_specs();
         let mut estimator = StateEstimator::new(EstimatorConfig::default(), specs)
             .map_err(|e| BenchStateError::Estimator(e.to_string()))?;
         let mut log = RunLog::default();

@@ -162,6 +162,19 @@ impl DemoSim {
     pub fn sensor_list(&self) -> Vec<(SensorId, SensorKind, u64)> {
         self.config.sensors.sensor_list()
     }
+
+    /// The state estimator's view of the simulated sensors: each is stale after three of its
+    /// periods without a frame.
+    pub fn sensor_specs(&self) -> Vec<pinpoint_core::state::SensorSpec> {
+        self.sensor_list()
+            .into_iter()
+            .map(|(id, kind, period_ns)| pinpoint_core::state::SensorSpec {
+                id,
+                kind,
+                stale_after_ns: period_ns.saturating_mul(3),
+            })
+            .collect()
+    }
 }
 
 #[cfg(test)]

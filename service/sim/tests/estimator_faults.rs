@@ -9,7 +9,7 @@
 
 use nalgebra::{DMatrix, Rotation3, UnitQuaternion, Vector3};
 use pinpoint_core::frame::{Frame, Payload};
-use pinpoint_core::state::{HealthStatus, LanderState, SensorSpec, StateEstimator};
+use pinpoint_core::state::{HealthStatus, LanderState, StateEstimator};
 use pinpoint_sim::{DemoConfig, DemoSim};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -29,15 +29,7 @@ fn config_without_imaging(seed: u64) -> DemoConfig {
 }
 
 fn estimator_for(sim: &DemoSim) -> StateEstimator {
-    let specs = sim
-        .sensor_list()
-        .into_iter()
-        .map(|(id, kind, period_ns)| SensorSpec {
-            id,
-            kind,
-            stale_after_ns: period_ns.saturating_mul(3),
-        })
-        .collect();
+    let specs = sim.sensor_specs();
     StateEstimator::new(Default::default(), specs).unwrap_or_else(|e| panic!("{e}"))
 }
 

@@ -145,16 +145,14 @@ impl AttitudeFilterConfig {
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
-        for (field, value) in [
+        if let Some((field, value)) = super::first_not_positive(&[
             ("gyro_arw_rad_sqrt_s", self.gyro_arw_rad_sqrt_s),
             ("gyro_bias_rw_rad_s_sqrt_s", self.gyro_bias_rw_rad_s_sqrt_s),
             ("initial_bias_sigma_rad_s", self.initial_bias_sigma_rad_s),
             ("max_dt_s", self.max_dt_s),
             ("max_rate_rad_s", self.max_rate_rad_s),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(ConfigError::NotPositive { field, value });
-            }
+        ]) {
+            return Err(ConfigError::NotPositive { field, value });
         }
         Ok(())
     }

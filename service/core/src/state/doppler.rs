@@ -846,16 +846,12 @@ fn regularized_lower_gamma(a: f64, y: f64, ln_gamma_a: f64) -> f64 {
 mod tests {
     use super::*;
     use nalgebra::{UnitVector3, Vector3};
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     const F: f64 = 35.75e9;
 
-    fn gaussian(rng: &mut ChaCha8Rng, sigma: f64) -> f64 {
-        let u1: f64 = rng.random::<f64>().max(1e-300);
-        let u2: f64 = rng.random();
-        sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
+    use super::super::test_gaussian as gaussian;
 
     fn ring(off_nadir_deg: f64, azimuths_deg: &[f64]) -> Vec<Vector3<f64>> {
         let (s, c) = off_nadir_deg.to_radians().sin_cos();

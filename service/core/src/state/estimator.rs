@@ -177,16 +177,14 @@ impl StateEstimator {
         config: EstimatorConfig,
         sensors: Vec<SensorSpec>,
     ) -> Result<Self, EstimatorConfigError> {
-        for (field, value) in [
+        if let Some((field, value)) = super::first_not_positive(&[
             ("gyro_sigma_rad_s", config.gyro_sigma_rad_s),
             ("doppler_shift_sigma_hz", config.doppler_shift_sigma_hz),
             ("altimeter_range_sigma_m", config.altimeter_range_sigma_m),
             ("sun_sensor_sigma_rad", config.sun_sensor_sigma_rad),
             ("static_max_speed_m_s", config.static_max_speed_m_s),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(EstimatorConfigError::NotPositive { field, value });
-            }
+        ]) {
+            return Err(EstimatorConfigError::NotPositive { field, value });
         }
         Ok(StateEstimator {
             attitude: AttitudeFilter::new(config.attitude.clone())?,

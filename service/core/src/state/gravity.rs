@@ -348,14 +348,10 @@ pub fn check_specific_force(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    fn gaussian(rng: &mut ChaCha8Rng, sigma: f64) -> f64 {
-        let u1: f64 = rng.random::<f64>().max(1e-300);
-        let u2: f64 = rng.random();
-        sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
+    use super::super::test_gaussian as gaussian;
 
     #[test]
     fn surface_gravity_is_mu_over_r_squared_straight_down() {

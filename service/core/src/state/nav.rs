@@ -112,7 +112,7 @@ impl NavFilterConfig {
     }
 
     fn validate(&self) -> Result<(), NavConfigError> {
-        for (field, value) in [
+        if let Some((field, value)) = super::first_not_positive(&[
             ("accel_vrw_m_s_sqrt_s", self.accel_vrw_m_s_sqrt_s),
             ("accel_bias_rw_m_s2_sqrt_s", self.accel_bias_rw_m_s2_sqrt_s),
             (
@@ -123,10 +123,8 @@ impl NavFilterConfig {
             ("max_acceleration_m_s2", self.max_acceleration_m_s2),
             ("max_speed_m_s", self.max_speed_m_s),
             ("max_distance_m", self.max_distance_m),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(NavConfigError::NotPositive { field, value });
-            }
+        ]) {
+            return Err(NavConfigError::NotPositive { field, value });
         }
         Ok(())
     }

@@ -486,14 +486,10 @@ mod tests {
     use super::*;
     use crate::frame::LidarData;
     use nalgebra::{Point3, Translation3, UnitQuaternion};
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    fn gaussian(rng: &mut ChaCha8Rng, sigma: f64) -> f64 {
-        let u1: f64 = rng.random::<f64>().max(1e-300);
-        let u2: f64 = rng.random();
-        sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
+    use super::super::test_gaussian as gaussian;
 
     /// z = 0.1 x + 0.05 y - 100: slope atan(0.1118) = 6.3794 deg, downhill toward
     /// (-0.1, -0.05): aspect atan2(-0.05, -0.1) = -153.435 deg.

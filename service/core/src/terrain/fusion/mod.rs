@@ -337,23 +337,13 @@ impl MrfSystem {
 
     /// The diagonal of `A`.
     pub fn diagonal(&self) -> Vec<f64> {
-        let (rows, cols) = (self.rows, self.cols);
-        let mut d = self.data_weight.clone();
-        for r in 0..rows {
-            for c in 0..cols {
-                let i = r * cols + c;
-                let e = self.weight_east[i];
-                let s = self.weight_south[i];
-                d[i] += e + s;
-                if c + 1 < cols {
-                    d[i + 1] += e;
-                }
-                if r + 1 < rows {
-                    d[i + cols] += s;
-                }
-            }
-        }
-        d
+        diagonal(
+            self.rows,
+            self.cols,
+            &self.data_weight,
+            &self.weight_east,
+            &self.weight_south,
+        )
     }
 
     /// `out = A x` (both `rows * cols` long).
@@ -411,6 +401,32 @@ impl MrfSystem {
         let den: f64 = b.iter().map(|b| b * b).sum();
         Ok((num / den.max(f64::MIN_POSITIVE)).sqrt())
     }
+}
+
+/// The diagonal of a data-weighted grid Laplacian: each cell's data weight plus the weights of
+/// its edges.
+pub(crate) fn diagonal(
+    rows: usize,
+    cols: usize,
+    data: &[f64],
+    east: &[f64],
+    south: &[f64],
+) -> Vec<f64> {
+    let mut d = data.to_vec();
+    for r in 0..rows {
+        for c in 0..cols {
+            let i = r * cols + c;
+            let (e, s) = (east[i], south[i]);
+            d[i] += e + s;
+            if c + 1 < cols {
+                d[i + 1] += e;
+            }
+            if r + 1 < rows {
+                d[i + cols] += s;
+            }
+        }
+    }
+    d
 }
 
 /// The paper's coordinate descent: `iterations` lexicographic Gauss-Seidel sweeps on `y`

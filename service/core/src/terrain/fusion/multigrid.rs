@@ -38,7 +38,7 @@
 
 #![allow(clippy::indexing_slicing)]
 
-use super::{FusionError, MrfSystem};
+use super::{FusionError, MrfSystem, diagonal};
 
 /// The K-cycle takes its second step unless the first one reduced the residual below this.
 const KCYCLE_TOLERANCE: f64 = 0.25;
@@ -61,14 +61,25 @@ struct Level {
 
 impl Level {
     fn from_system(s: &MrfSystem) -> Level {
+        Level::new(
+            s.rows,
+            s.cols,
+            s.data_weight.clone(),
+            s.weight_east.clone(),
+            s.weight_south.clone(),
+        )
+    }
+
+    fn new(rows: usize, cols: usize, data: Vec<f64>, east: Vec<f64>, south: Vec<f64>) -> Level {
+        let diag = diagonal(rows, cols, &data, &east, &south);
         Level {
-            rows: s.rows,
-            cols: s.cols,
-            data: s.data_weight.clone(),
-            east: s.weight_east.clone(),
-            south: s.weight_south.clone(),
-            inv_diag: s.diagonal().iter().map(|d| 1.0 / d).collect(),
-            diag: s.diagonal(),
+            rows,
+            cols,
+            inv_diag: diag.iter().map(|d| 1.0 / d).collect(),
+            diag,
+            data,
+            east,
+            south,
         }
     }
 
@@ -98,29 +109,7 @@ impl Level {
                 }
             }
         }
-        let mut diag = data.clone();
-        for r in 0..cr {
-            for c in 0..cc {
-                let i = r * cc + c;
-                let (e, s) = (east[i], south[i]);
-                diag[i] += e + s;
-                if c + 1 < cc {
-                    diag[i + 1] += e;
-                }
-                if r + 1 < cr {
-                    diag[i + cc] += s;
-                }
-            }
-        }
-        Level {
-            rows: cr,
-            cols: cc,
-            data,
-            east,
-            south,
-            inv_diag: diag.iter().map(|d| 1.0 / d).collect(),
-            diag,
-        }
+        Level::new(cr, cc, data, east, south)
     }
 
     /// `Σ_j w_ij x_j` over the neighbours of cell `i` at (r, c).
@@ -186,8 +175,9 @@ impl Level {
         }
     }
 
-    /// `out = A x`.
-    fn apply(&self, x: &[f64], out: &mut [f64]) {
+    /// Calls `f(i, Σ_j w_ij x_j)` for every cell.
+    #[inline]
+    fn for_each_neighbour_sum(&self, x: &[f64], mut f: impl FnMut(usize, f64)) {
         for r in 0..self.rows {
             let interior = r > 0 && r + 1 < self.rows;
             for c in 0..self.cols {
@@ -197,25 +187,19 @@ impl Level {
                 } else {
                     self.neighbour_sum(x, r, c, i)
                 };
-                out[i] = self.diag[i] * x[i] - s;
+                f(i, s);
             }
         }
     }
 
+    /// `out = A x`.
+    fn apply(&self, x: &[f64], out: &mut [f64]) {
+        self.for_each_neighbour_sum(x, |i, s| out[i] = self.diag[i] * x[i] - s);
+    }
+
     /// `out = b − A x`.
     fn residual(&self, b: &[f64], x: &[f64], out: &mut [f64]) {
-        for r in 0..self.rows {
-            let interior = r > 0 && r + 1 < self.rows;
-            for c in 0..self.cols {
-                let i = r * self.cols + c;
-                let s = if interior {
-                    self.interior_sum(x, i)
-                } else {
-                    self.neighbour_sum(x, r, c, i)
-                };
-                out[i] = b[i] - self.diag[i] * x[i] + s;
-            }
-        }
+        self.for_each_neighbour_sum(x, |i, s| out[i] = b[i] - self.diag[i] * x[i] + s);
     }
 }
 
