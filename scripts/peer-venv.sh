@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Creates (or completes) the Python venv that the peer scripts run in: .venv-peer at the
 # repository root, with numpy and filterpy (scripts/compare_state_peer.py) and scipy
-# (scripts/compare_fusion_scipy.py).
+# (scripts/compare_fusion_scipy.py) and scikit-image (scripts/compare_egress_mcp.py).
 #
 # Idempotent and quiet: a venv that already imports them all is left as it is and
 # nothing is printed. Packages come from the configured package index (PIP_FIND_LINKS, e.g.
@@ -14,7 +14,7 @@ set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="$repo/.venv-peer"
 python="${PYTHON:-python3}"
-packages=(numpy filterpy scipy)
+packages=(numpy filterpy scipy scikit-image)
 
 upgrade=0
 for arg in "$@"; do
@@ -45,7 +45,7 @@ if [ ! -x "$venv/bin/python" ]; then
     fi
 fi
 
-if [ "$upgrade" = 0 ] && "$venv/bin/python" -c 'import numpy, filterpy.kalman, scipy.sparse.linalg' > /dev/null 2>&1; then
+if [ "$upgrade" = 0 ] && "$venv/bin/python" -c 'import numpy, filterpy.kalman, scipy.sparse.linalg, skimage.graph' > /dev/null 2>&1; then
     exit 0
 fi
 
@@ -55,7 +55,7 @@ if ! "$venv/bin/python" -m pip "${pip_args[@]}" "${packages[@]}"; then
     echo "peer-venv.sh: installing ${packages[*]} into $venv failed (see pip's message above)" >&2
     exit 1
 fi
-if ! "$venv/bin/python" -c 'import numpy, filterpy.kalman, scipy.sparse.linalg' > /dev/null 2>&1; then
-    echo "peer-venv.sh: $venv still cannot import numpy, filterpy.kalman and scipy.sparse.linalg" >&2
+if ! "$venv/bin/python" -c 'import numpy, filterpy.kalman, scipy.sparse.linalg, skimage.graph' > /dev/null 2>&1; then
+    echo "peer-venv.sh: $venv still cannot import numpy, filterpy.kalman, scipy.sparse.linalg and skimage.graph" >&2
     exit 1
 fi

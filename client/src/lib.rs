@@ -10,17 +10,21 @@
 //! The `pinpoint` CLI (src/bin/pinpoint.rs) is built on these.
 
 pub mod bench;
+pub mod bench_hazard;
 pub mod bench_state;
 mod error;
 pub mod fuse;
 pub mod fusion_eval;
 mod grpc;
+pub mod hazard_cmd;
 pub mod mcap_log;
 pub mod paper_tables;
+pub mod plan_cmd;
 pub mod render;
 mod shm_publisher;
 mod shm_state;
 pub mod simulate;
+pub mod slope_cmd;
 
 pub use error::ClientError;
 pub use grpc::{DEFAULT_SERVER, GrpcPublisher, PerceptionClient};

@@ -202,11 +202,15 @@ async fn bad_http_requests_get_400_404_503_with_a_reason() {
     for (path, status, needle) in [
         ("/api/v1/hazard", 400, "layer"),
         ("/api/v1/hazard?layer=lava", 400, "lava"),
-        ("/api/v1/hazard?layer=slope", 503, "hazard"),
+        (
+            "/api/v1/hazard?layer=slope",
+            503,
+            "no DEM has been fused yet",
+        ),
         ("/api/v1/hazard?layer=elevation&stride=x", 400, "stride"),
         ("/api/v1/hazard?layer=elevation&foo=1", 400, "foo"),
         ("/api/v1/hazard?layer=elevation", 503, "LIDAR"),
-        ("/api/v1/site", 503, "landing site"),
+        ("/api/v1/site", 503, "no DEM has been fused yet"),
         ("/api/v1/site?top_k=-1", 400, "top_k"),
         ("/api/v1/dem?stride=x", 400, "stride"),
         ("/api/v1/dem?foo=1", 400, "foo"),

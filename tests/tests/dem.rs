@@ -46,7 +46,7 @@ async fn the_fused_dem_of_the_demo_descent_matches_the_terrain() {
     assert_eq!(dem.elevation_m.len(), rows * cols);
     assert_eq!(dem.sample_count.len(), rows * cols);
 
-    // GetHazardMap's elevation layer serves the same map; the other layers are not built.
+    // GetHazardMap's elevation layer serves the same map.
     let hazard = client
         .clone()
         .hazard_map(v1::GetHazardMapRequest {
@@ -65,17 +65,77 @@ async fn the_fused_dem_of_the_demo_descent_matches_the_terrain() {
         ("elevation", "m")
     );
     assert_eq!(hazard.layers[0].values.len(), rows * cols);
-    let slope = client
-        .clone()
-        .hazard_map(v1::GetHazardMapRequest {
-            layers: vec!["slope".into()],
-            ..Default::default()
-        })
-        .await;
-    match slope {
-        Err(e) => assert!(e.to_string().contains("slope"), "{e}"),
-        Ok(h) => panic!("a slope layer was answered: {h:?}"),
+    // After each fusion the fusion thread assesses the map: the hazard layers come with it.
+    // The slope layer is the Horn slope of the elevation layer of the same assessment.
+    let both = eventually(Duration::from_secs(30), "hazard layers", || {
+        let mut client = client.clone();
+        async move {
+            client
+                .hazard_map(v1::GetHazardMapRequest {
+                    layers: vec!["elevation".into(), "slope".into(), "safe".into()],
+                    ..Default::default()
+                })
+                .await
+                .ok()
+        }
+    })
+    .await;
+    let hg = both
+        .geometry
+        .as_ref()
+        .unwrap_or_else(|| panic!("the hazard map has no geometry"));
+    let grid = pinpoint_core::terrain::GridGeometry::new(
+        hg.origin_east_m,
+        hg.origin_north_m,
+        hg.cell_size_m,
+        hg.rows as usize,
+        hg.cols as usize,
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let names: Vec<&str> = both.layers.iter().map(|l| l.name.as_str()).collect();
+    assert_eq!(names, ["elevation", "slope", "safe"]);
+    let horn = pinpoint_core::hazard::slope::horn_slope_deg(&both.layers[0].values, &grid)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let served = &both.layers[1].values;
+    assert_eq!(served.len(), horn.len());
+    let finite = served.iter().filter(|v| v.is_finite()).count();
+    assert!(finite > 1000, "only {finite} cells have a slope");
+    for (a, b) in served.iter().zip(&horn) {
+        assert!(
+            a == b || (a.is_nan() && b.is_nan()),
+            "served {a} vs Horn {b}"
+        );
     }
+    // Sites: ranked ones, or "no feasible landing site" with the selection's reasons; never the
+    // reason that no DEM exists (a DEM was served above).
+    let sites = client.clone().landing_sites(3).await;
+    match &sites {
+        Ok(s) => {
+            assert!(!s.sites.is_empty());
+            for site in &s.sites {
+                let p = site
+                    .position_map_m
+                    .as_ref()
+                    .unwrap_or_else(|| panic!("no position"));
+                assert!(grid.cell_of(p.x, p.y).is_some(), "site off the map: {p:?}");
+                assert!(site.slope_rad.to_degrees() <= 10.0 + 1e-9);
+            }
+        }
+        Err(e) => assert!(e.to_string().contains("no feasible landing site"), "{e}"),
+    }
+    eprintln!(
+        "hazard: {} safe cells of {}; GetLandingSite: {}",
+        both.layers[2].values.iter().filter(|&&v| v == 1.0).count(),
+        served.len(),
+        match &sites {
+            Ok(s) => format!(
+                "{} sites, best score {:.3}",
+                s.sites.len(),
+                s.sites[0].score
+            ),
+            Err(e) => e.to_string(),
+        }
+    );
 
     let sim = DemoSim::new(DemoConfig::default());
     let terrain = sim.terrain();
@@ -164,6 +224,11 @@ async fn the_fused_dem_of_the_demo_descent_matches_the_terrain() {
         "LIDAR cells' rmse {rmse_lidar} m against the terrain"
     );
     assert_eq!(metric(&metrics, "pinpoint_dem_fusions_failed_total"), 0.0);
+    assert!(metric(&metrics, "pinpoint_hazard_assessments_total") >= 1.0);
+    assert_eq!(
+        metric(&metrics, "pinpoint_hazard_assessments_failed_total"),
+        0.0
+    );
 }
 
 /// Bounds on the error against the simulator's terrain. The map is placed with the navigation

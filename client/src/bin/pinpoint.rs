@@ -79,6 +79,18 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Hazard layers of a 1024^2 DEM at 0.25 m, the top 5 sites, and a 500 m rover egress on
+    /// 2048^2 at 0.5 m, on simulated landing-site terrain, one thread; with gdal-bin, gdaldem
+    /// slope on the same DEM (agreement and speed ratio). Prints JSON. Build with --release.
+    Hazard {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+        /// Print JSON (the only format; accepted for symmetry with the other commands).
+        #[arg(long)]
+        json: bool,
+    },
     /// The seed paper's Appendix D1 (image weight against LIDAR weight: error and runtime of
     /// one iteration, and of 200 and the exact solve) and D2 (descent by zoom-in: readings,
     /// error and runtime by height). Prints JSON; --write puts Markdown tables into a file
@@ -261,6 +273,17 @@ enum Command {
         #[command(flatten)]
         weights: FusionWeights,
     },
+    /// Horn 3x3 slope of a DEM GeoTIFF band, as `gdaldem slope` computes it (degrees; NaN
+    /// where unknown and on the border), written as a float32 GeoTIFF on the same grid.
+    Slope(pinpoint_client::slope_cmd::SlopeArgs),
+    /// A rover egress path on a DEM GeoTIFF band: A* over (cell, heading) with the rover's
+    /// pitch, roll, step and turning limits, from --from to a cell --distance-m away (or
+    /// toward --toward). Prints JSON; an infeasible egress has "feasible": false and a reason.
+    Plan(pinpoint_client::plan_cmd::PlanArgs),
+    /// Hazard layers of a DEM GeoTIFF band for a lander (slope, tilt, roughness, steps, relief,
+    /// curvature, clearance, hazard distance, legs, safety, illumination), written as one
+    /// float32 GeoTIFF with a named band per layer. Prints a JSON summary.
+    Hazard(pinpoint_client::hazard_cmd::HazardArgs),
     /// Fly a simulated descent (pinpoint-sim) and publish every frame as the acquisition
     /// processes would: over iceoryx2 (`--via shm`), over gRPC (`--via grpc`), into a
     /// JSON-lines file for `pinpoint publish` (`--via jsonl:OUT`, `-` for standard output), or
@@ -299,13 +322,18 @@ enum Command {
     },
     /// Print the lander state: each field with its uncertainty, or why it is unavailable.
     State(ServerArgs),
-    /// Print the ranked landing sites.
+    /// Landing sites. With --dem: from a DEM GeoTIFF band, offline: safe cells ranked by
+    /// score, checked exactly at every allowed yaw, each with a rover egress of --egress-m
+    /// checked in rank order; prints JSON, and with no feasible site `sites` is empty and
+    /// `reasons` says why. Without --dem: the ranked sites of a running pinpointd.
     Site {
         #[command(flatten)]
         server: ServerArgs,
         /// How many sites.
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, default_value_t = 5)]
         top_k: u32,
+        #[command(flatten)]
+        offline: pinpoint_client::hazard_cmd::SiteArgs,
     },
     /// Print ingest counters: frames accepted, rejected (per reason), dropped, per sensor.
     Stats(ServerArgs),
@@ -838,6 +866,26 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             })?;
             println!("{summary}");
         }
+        Command::Hazard(args) => {
+            let summary = pinpoint_client::hazard_cmd::run_hazard(&args).map_err(|e| fail(2, e))?;
+            println!("{summary}");
+        }
+        Command::Slope(args) => {
+            pinpoint_client::slope_cmd::run(&args).map_err(|e| fail(2, e.to_string()))?;
+        }
+        Command::Plan(args) => {
+            let answer = pinpoint_client::plan_cmd::run(&args)
+                .map_err(|e| fail(e.exit_code(), e.to_string()))?;
+            println!("{answer}");
+        }
+        Command::Bench(BenchCommand::Hazard {
+            seed,
+            runs,
+            json: _,
+        }) => {
+            let figures = pinpoint_client::bench_hazard::run(seed, runs).map_err(|e| fail(1, e))?;
+            println!("{figures}");
+        }
         Command::Bench(BenchCommand::Sim {
             seed,
             runs,
@@ -887,7 +935,17 @@ async fn run(cli: Cli) -> Result<(), Failure> {
                 print_stats(&s);
             }
         }
-        Command::Site { server, top_k } => {
+        Command::Site {
+            offline,
+            top_k,
+            server: _,
+        } if offline.dem.is_some() => {
+            let dem = offline.dem.clone().unwrap_or_default();
+            let answer = pinpoint_client::hazard_cmd::run_site(&dem, &offline, top_k as usize)
+                .map_err(|e| fail(2, e))?;
+            println!("{answer}");
+        }
+        Command::Site { server, top_k, .. } => {
             let sites = PerceptionClient::connect(&server.server)
                 .await?
                 .landing_sites(top_k)

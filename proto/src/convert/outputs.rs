@@ -265,6 +265,73 @@ pub fn hazard_elevation(
     })
 }
 
+/// Hazard layers (see `pinpoint_core::hazard::layers`) on a region and stride: `names` must
+/// be layers the assessment computed (the caller checks).
+pub fn hazard_map(
+    layers: &pinpoint_core::hazard::HazardLayers,
+    names: &[(&str, &str, Vec<f32>)],
+    region: Option<&v1::GridRegion>,
+    stride: u32,
+    t_ns: u64,
+) -> Result<v1::HazardMap, RegionError> {
+    let (geometry, idx) = subgrid(&layers.geometry, region, stride)?;
+    Ok(v1::HazardMap {
+        geometry: Some(grid_geometry(&geometry)),
+        layers: names
+            .iter()
+            .map(|(name, unit, values)| v1::HazardLayer {
+                name: (*name).to_owned(),
+                unit: (*unit).to_owned(),
+                values: idx
+                    .iter()
+                    .map(|&i| values.get(i).copied().unwrap_or(f32::NAN))
+                    .collect(),
+            })
+            .collect(),
+        t_ns,
+    })
+}
+
+/// One ranked landing site on the wire.
+pub fn landing_site(s: &pinpoint_core::hazard::Site) -> v1::LandingSite {
+    v1::LandingSite {
+        position_map_m: Some(v1::Vector3 {
+            x: s.x_m,
+            y: s.y_m,
+            z: s.z_m,
+        }),
+        score: s.score,
+        slope_rad: s.tilt_deg.to_radians(),
+        roughness_m: s.roughness_m,
+        yaw_rad: s.yaw_deg.to_radians(),
+        egress_length_m: s.egress.as_ref().map_or(0.0, |e| e.length_m),
+    }
+}
+
+/// A site's egress path on the wire; each waypoint's height is the DEM's at its cell.
+pub fn egress_path(
+    s: &pinpoint_core::hazard::Site,
+    layers: &pinpoint_core::hazard::HazardLayers,
+) -> Option<v1::EgressPath> {
+    let e = s.egress.as_ref()?;
+    let g = &layers.geometry;
+    Some(v1::EgressPath {
+        waypoints_map_m: e
+            .waypoints_m
+            .iter()
+            .map(|&(x, y)| {
+                let z = g
+                    .cell_of(x, y)
+                    .and_then(|(r, c)| layers.elevation_m.get(g.index(r, c)))
+                    .map_or(f64::NAN, |&z| f64::from(z));
+                v1::Vector3 { x, y, z }
+            })
+            .collect(),
+        length_m: e.length_m,
+        reach_m: e.reach_m,
+    })
+}
+
 /// The name of the hazard map's elevation layer.
 pub const ELEVATION_LAYER: &str = "elevation";
 

@@ -7,8 +7,12 @@
 //! - [`sensor`]: sensor kinds and ids.
 //! - [`state`]: the lander state and its estimators.
 //! - [`terrain`]: map grids and elevation maps.
+//! - [`hazard`]: hazard layers, safety and landing sites from a DEM.
+//! - [`planning`]: rover traversability and egress paths.
 
 pub mod frame;
+pub mod hazard;
+pub mod planning;
 pub mod sensor;
 pub mod state;
 pub mod terrain;

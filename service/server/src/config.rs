@@ -21,6 +21,7 @@ pub struct Config {
     pub ingest: IngestConfig,
     pub pipeline: PipelineConfig,
     pub dem: DemConfig,
+    pub hazard: HazardConfig,
     pub state: StateConfig,
     /// The sensors frames are accepted from. Frames from any other id are rejected.
     pub sensors: Vec<SensorConfig>,
@@ -91,6 +92,79 @@ impl Default for StateConfig {
 /// The rolling DEM (`pinpoint_core::terrain::rolling`): a `rows x cols` window that starts
 /// centred on a map point and then follows the lander, refined as it descends, fused by the
 /// paper's MRF on a worker thread every `fusion_period_s`.
+/// Hazard layers and landing sites, computed on the fusion thread after each fusion
+/// (`pinpoint_core::hazard`). `[hazard.lander]` and `[hazard.rover]` are the models (every key
+/// optional; see their docs for the defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HazardConfig {
+    /// Whether hazards and sites are computed at all.
+    pub enabled: bool,
+    /// Sites kept in the snapshot (GetLandingSite's top_k may ask for up to this many).
+    pub top_k: usize,
+    /// The rover must be able to drive this far (straight line) from a site on the map, m;
+    /// 0 skips the egress check.
+    pub egress_m: f64,
+    /// The sun, for shadows and the panel yaw (both or neither).
+    pub sun_azimuth_deg: Option<f64>,
+    pub sun_elevation_deg: Option<f64>,
+    pub lander: pinpoint_core::hazard::LanderModel,
+    pub rover: pinpoint_core::planning::RoverModel,
+}
+
+impl Default for HazardConfig {
+    fn default() -> Self {
+        HazardConfig {
+            enabled: true,
+            top_k: 5,
+            egress_m: 500.0,
+            sun_azimuth_deg: None,
+            sun_elevation_deg: None,
+            lander: pinpoint_core::hazard::LanderModel::default(),
+            rover: pinpoint_core::planning::RoverModel::default(),
+        }
+    }
+}
+
+impl HazardConfig {
+    /// The configured sun, if any.
+    pub fn sun(&self) -> Option<pinpoint_core::hazard::illumination::SunDirection> {
+        match (self.sun_azimuth_deg, self.sun_elevation_deg) {
+            (Some(azimuth_deg), Some(elevation_deg)) => {
+                Some(pinpoint_core::hazard::illumination::SunDirection {
+                    azimuth_deg,
+                    elevation_deg,
+                })
+            }
+            _ => None,
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        self.lander
+            .validate()
+            .or_else(|e| bad(format!("hazard.lander: {e}")))?;
+        self.rover
+            .validate()
+            .or_else(|e| bad(format!("hazard.rover: {e}")))?;
+        if !(1..=100).contains(&self.top_k) {
+            return bad(format!("hazard.top_k must be 1 to 100, got {}", self.top_k));
+        }
+        if !(self.egress_m.is_finite() && self.egress_m >= 0.0) {
+            return bad(format!(
+                "hazard.egress_m must be finite and >= 0 m, got {}",
+                self.egress_m
+            ));
+        }
+        match (self.sun_azimuth_deg, self.sun_elevation_deg, self.sun()) {
+            (None, None, _) => Ok(()),
+            (_, _, Some(sun)) => sun.validate().or_else(|e| bad(format!("hazard: {e}"))),
+            _ => bad("hazard.sun_azimuth_deg and hazard.sun_elevation_deg go together: set both or neither".into()),
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DemConfig {
@@ -205,6 +279,7 @@ impl Default for Config {
             ingest: IngestConfig::default(),
             pipeline: PipelineConfig::default(),
             dem: DemConfig::default(),
+            hazard: HazardConfig::default(),
             state: StateConfig::default(),
             sensors: vec![
                 sensor("imu0", SensorKind::Imu, 0.1),
@@ -285,6 +360,7 @@ impl Config {
             return bad("pipeline.snapshot_max_rate_hz must be > 0".into());
         }
         self.dem_geometry()?;
+        self.hazard.validate()?;
         let d = &self.dem;
         if !(d.fusion_period_s.is_finite() && (0.01..=3600.0).contains(&d.fusion_period_s)) {
             return bad(format!(

@@ -5,12 +5,66 @@
 //! result; at most one fusion is in flight (the pipeline does not submit while one runs, so a
 //! result is never older than necessary). The thread ends when the worker is dropped (its
 //! channel closes) and is joined then.
+//!
+//! After each successful fusion the same thread assesses the fused map for hazards and
+//! landing sites ([`HazardJob`], `pinpoint_core::hazard::assess`) when the service is
+//! configured to, so that the sites always belong to the DEM they come with.
 
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use pinpoint_core::hazard::illumination::SunDirection;
+use pinpoint_core::hazard::{Assessment, HazardInput, LanderModel, SiteRequest};
+use pinpoint_core::planning::RoverModel;
 use pinpoint_core::terrain::rolling::{FusedDem, FusionInputs, RollingError};
+
+/// What the hazard assessment after each fusion uses.
+#[derive(Debug, Clone)]
+pub struct HazardJob {
+    pub lander: LanderModel,
+    pub rover: RoverModel,
+    pub top_k: usize,
+    pub egress_m: f64,
+    pub sun: Option<SunDirection>,
+}
+
+impl HazardJob {
+    /// Layers and sites of one fused map.
+    pub fn run(&self, fused: &FusedDem) -> Result<Assessment, String> {
+        let suns: Vec<SunDirection> = self.sun.into_iter().collect();
+        let request = SiteRequest {
+            top_k: self.top_k,
+            suns: suns.clone(),
+            ..SiteRequest::default()
+        };
+        pinpoint_core::hazard::assess(
+            &HazardInput {
+                elevation_m: &fused.elevation_m,
+                geometry: &fused.geometry,
+                // The LIDAR mean's standard error is not the map's uncertainty (most cells are
+                // interpolated), so the safety probability is the margins' verdict.
+                sigma_m: None,
+                suns: &suns,
+            },
+            &self.lander,
+            &self.rover,
+            &request,
+            self.egress_m,
+            None,
+        )
+        .map_err(|e| e.to_string())
+    }
+}
+
+/// One finished hazard assessment.
+#[derive(Debug)]
+pub struct HazardOutcome {
+    pub result: Result<Assessment, String>,
+    pub time: Duration,
+    /// The fused map's newest frame time.
+    pub t_ns: u64,
+}
 
 /// One finished fusion.
 #[derive(Debug)]
@@ -18,6 +72,8 @@ pub struct FusionOutcome {
     pub result: Result<FusedDem, RollingError>,
     /// Wall time of the solve (system build, initialisation and multigrid CG).
     pub solve_time: Duration,
+    /// The hazard assessment of the fused map (None: not configured, or the fusion failed).
+    pub hazard: Option<HazardOutcome>,
 }
 
 /// The running worker thread.
@@ -29,7 +85,7 @@ pub struct FusionWorker {
 }
 
 impl FusionWorker {
-    pub fn start() -> std::io::Result<FusionWorker> {
+    pub fn start(hazard: Option<HazardJob>) -> std::io::Result<FusionWorker> {
         let (jobs, job_rx) = mpsc::channel::<FusionInputs>();
         let (result_tx, results) = mpsc::channel();
         let handle = std::thread::Builder::new()
@@ -38,9 +94,23 @@ impl FusionWorker {
                 while let Ok(inputs) = job_rx.recv() {
                     let start = Instant::now();
                     let result = inputs.solve();
+                    let solve_time = start.elapsed();
+                    let hazard = match (&hazard, &result) {
+                        (Some(job), Ok(fused)) => {
+                            let start = Instant::now();
+                            let result = job.run(fused);
+                            Some(HazardOutcome {
+                                result,
+                                time: start.elapsed(),
+                                t_ns: fused.t_ns,
+                            })
+                        }
+                        _ => None,
+                    };
                     let outcome = FusionOutcome {
                         result,
-                        solve_time: start.elapsed(),
+                        solve_time,
+                        hazard,
                     };
                     if result_tx.send(outcome).is_err() {
                         break;
@@ -113,7 +183,7 @@ mod tests {
     fn the_worker_solves_and_hands_the_result_back() {
         let mut d = window(64);
         d.add_points(5, &readings(&d, 0));
-        let worker = FusionWorker::start().unwrap_or_else(|e| panic!("{e}"));
+        let worker = FusionWorker::start(None).unwrap_or_else(|e| panic!("{e}"));
         let inputs = d.fusion_inputs().unwrap_or_else(|e| panic!("{e}"));
         assert!(worker.submit(inputs));
         let start = Instant::now();

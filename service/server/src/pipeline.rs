@@ -26,9 +26,9 @@ use pinpoint_core::terrain::rolling::{RollingDem, RollingError};
 
 use crate::api::shm_state::ShmStatePublisher;
 use crate::config::{Config, ConfigError};
-use crate::fusion::{FusionOutcome, FusionWorker};
+use crate::fusion::{FusionOutcome, FusionWorker, HazardJob};
 use crate::ingest::Ingestor;
-use crate::snapshot::{DemStats, Snapshot};
+use crate::snapshot::{DemStats, HazardSnapshot, Snapshot};
 
 /// The stage owners.
 #[derive(Debug)]
@@ -44,6 +44,9 @@ pub struct Stages {
     /// The newest fused map, or why there is none.
     fused: Option<Arc<Dem>>,
     last_fusion_error: Option<String>,
+    /// The hazard assessment after each fusion (None: `hazard.enabled = false`).
+    hazard_job: Option<HazardJob>,
+    hazard: Result<Arc<HazardSnapshot>, Unavailable>,
     dem_stats: DemStats,
     frames_processed: u64,
     lidar_frames_unplaced: u64,
@@ -71,6 +74,18 @@ impl Stages {
             last_dispatch: None,
             fused: None,
             last_fusion_error: None,
+            hazard_job: config.hazard.enabled.then(|| HazardJob {
+                lander: config.hazard.lander.clone(),
+                rover: config.hazard.rover.clone(),
+                top_k: config.hazard.top_k,
+                egress_m: config.hazard.egress_m,
+                sun: config.hazard.sun(),
+            }),
+            hazard: Err(Unavailable::new(if config.hazard.enabled {
+                "no DEM has been fused yet"
+            } else {
+                "hazard mapping is off (hazard.enabled = false)"
+            })),
             dem_stats: DemStats::default(),
             frames_processed: 0,
             lidar_frames_unplaced: 0,
@@ -180,7 +195,7 @@ impl Stages {
             }
         };
         if self.worker.is_none() {
-            match FusionWorker::start() {
+            match FusionWorker::start(self.hazard_job.clone()) {
                 Ok(w) => self.worker = Some(w),
                 Err(e) => {
                     self.fail(format!("cannot start the fusion thread: {e}"));
@@ -234,6 +249,29 @@ impl Stages {
             }
             Err(e) => self.fail(e.to_string()),
         }
+        if let Some(h) = outcome.hazard {
+            let s = &mut self.dem_stats;
+            let secs = h.time.as_secs_f64();
+            s.last_hazard_s = Some(secs);
+            s.max_hazard_s = s.max_hazard_s.max(secs);
+            match h.result {
+                Ok(assessment) => {
+                    s.hazards_completed += 1;
+                    self.hazard = Ok(Arc::new(HazardSnapshot {
+                        assessment,
+                        t_ns: h.t_ns,
+                        compute_s: secs,
+                    }));
+                }
+                Err(e) => {
+                    s.hazards_failed += 1;
+                    tracing::warn!("hazard assessment failed: {e}");
+                    self.hazard = Err(Unavailable::new(format!(
+                        "the hazard assessment of the newest DEM failed: {e}"
+                    )));
+                }
+            }
+        }
     }
 
     fn fail(&mut self, reason: String) {
@@ -271,6 +309,7 @@ impl Stages {
             state: self.estimator.state(),
             dem: self.dem_answer(previous),
             dem_stats: self.dem_stats.clone(),
+            hazard: self.hazard.clone(),
             frames_processed: self.frames_processed,
             lidar_frames_unplaced: self.lidar_frames_unplaced,
         }

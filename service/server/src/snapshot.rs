@@ -14,6 +14,8 @@ pub struct Snapshot {
     pub dem: Result<Arc<Dem>, Unavailable>,
     /// The rolling DEM's counters and the newest fusion's figures.
     pub dem_stats: DemStats,
+    /// Hazard layers and landing sites of the DEM, or why there are none.
+    pub hazard: Result<Arc<HazardSnapshot>, Unavailable>,
     /// Frames the pipeline has processed so far.
     pub frames_processed: u64,
     /// LIDAR frames that could not be placed on the map (no pose yet).
@@ -21,6 +23,16 @@ pub struct Snapshot {
 }
 
 /// The rolling DEM's counters (since start) and the newest fusion's figures.
+/// The hazard assessment of one fused DEM.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HazardSnapshot {
+    pub assessment: pinpoint_core::hazard::Assessment,
+    /// The DEM's newest frame time.
+    pub t_ns: u64,
+    /// Wall time of the assessment (layers, sites, egress), s.
+    pub compute_s: f64,
+}
+
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct DemStats {
     pub fusions_completed: u64,
@@ -44,6 +56,10 @@ pub struct DemStats {
     /// Camera frames not placed on the window (no pose, no ground elevation yet, bad image).
     pub camera_frames_unplaced: u64,
     pub last_camera_unplaced_reason: Option<String>,
+    pub hazards_completed: u64,
+    pub hazards_failed: u64,
+    pub last_hazard_s: Option<f64>,
+    pub max_hazard_s: f64,
 }
 
 impl Snapshot {
@@ -55,6 +71,7 @@ impl Snapshot {
                 "no LIDAR frame has been placed on the map yet",
             )),
             dem_stats: DemStats::default(),
+            hazard: Err(Unavailable::new("no DEM has been fused yet")),
             frames_processed: 0,
             lidar_frames_unplaced: 0,
         }

@@ -10,7 +10,7 @@ use pinpoint_proto::convert::outputs;
 use pinpoint_proto::v1;
 use pinpoint_proto::v1::perception_server::Perception;
 
-use super::{ApiState, HAZARD_LAYERS, HAZARD_UNAVAILABLE, shutdown_started};
+use super::{ApiState, shutdown_started};
 
 #[derive(Debug, Clone)]
 pub struct PerceptionService {
@@ -70,51 +70,66 @@ impl Perception for PerceptionService {
         request: Request<v1::GetHazardMapRequest>,
     ) -> Result<Response<v1::HazardMap>, Status> {
         let req = request.into_inner();
-        if let Some(bad) = req
-            .layers
-            .iter()
-            .find(|l| !HAZARD_LAYERS.contains(&l.as_str()))
-        {
-            return Err(Status::invalid_argument(format!(
-                "unknown hazard layer {bad:?}; known layers: {}",
-                HAZARD_LAYERS.join(", ")
-            )));
-        }
-        // Only the elevation layer is computed; an empty request means every computed layer.
-        if let Some(missing) = req
-            .layers
-            .iter()
-            .find(|l| l.as_str() != outputs::ELEVATION_LAYER)
-        {
-            return Err(Status::unavailable(format!(
-                "layer {missing:?}: {HAZARD_UNAVAILABLE} (only \"{}\" is)",
-                outputs::ELEVATION_LAYER
-            )));
-        }
         let s = self.state.snapshot();
-        let dem = s
-            .dem
-            .as_ref()
-            .map_err(|u| Status::unavailable(u.reason.clone()))?;
-        Ok(Response::new(outputs::hazard_elevation(
-            dem,
-            req.region.as_ref(),
-            req.stride,
-        )?))
+        let answer = super::hazard_layers(&s, &req.layers).map_err(|e| match e {
+            super::LayerError::Unknown(m) => Status::invalid_argument(m),
+            super::LayerError::Unavailable(m) => Status::unavailable(m),
+        })?;
+        let map = match answer {
+            super::LayerAnswer::Dem(dem) => {
+                outputs::hazard_elevation(&dem, req.region.as_ref(), req.stride)?
+            }
+            super::LayerAnswer::Hazard(h, layers) => outputs::hazard_map(
+                &h.assessment.layers,
+                &layers,
+                req.region.as_ref(),
+                req.stride,
+                h.t_ns,
+            )?,
+        };
+        Ok(Response::new(map))
     }
 
     async fn get_landing_site(
         &self,
-        _request: Request<v1::GetLandingSiteRequest>,
+        request: Request<v1::GetLandingSiteRequest>,
     ) -> Result<Response<v1::LandingSites>, Status> {
-        Err(Status::unavailable(HAZARD_UNAVAILABLE))
+        let top_k = request.into_inner().top_k.max(1) as usize;
+        let s = self.state.snapshot();
+        let h = super::sites(&s).map_err(Status::unavailable)?;
+        Ok(Response::new(v1::LandingSites {
+            sites: h
+                .assessment
+                .selection
+                .sites
+                .iter()
+                .take(top_k)
+                .map(outputs::landing_site)
+                .collect(),
+            t_ns: h.t_ns,
+        }))
     }
 
     async fn get_egress_path(
         &self,
-        _request: Request<v1::GetEgressPathRequest>,
+        request: Request<v1::GetEgressPathRequest>,
     ) -> Result<Response<v1::EgressPath>, Status> {
-        Err(Status::unavailable(HAZARD_UNAVAILABLE))
+        let rank = request.into_inner().site_rank as usize;
+        let s = self.state.snapshot();
+        let h = super::sites(&s).map_err(Status::unavailable)?;
+        let sites = &h.assessment.selection.sites;
+        let site = sites.get(rank).ok_or_else(|| {
+            Status::not_found(format!(
+                "site_rank {rank}: there are {} ranked sites (0 is the best)",
+                sites.len()
+            ))
+        })?;
+        let path = outputs::egress_path(site, &h.assessment.layers).ok_or_else(|| {
+            Status::unavailable(
+                "the egress check is off (hazard.egress_m = 0): no path was planned",
+            )
+        })?;
+        Ok(Response::new(path))
     }
 
     type WatchStateStream = WatchStream<v1::LanderState>;
@@ -144,8 +159,38 @@ impl Perception for PerceptionService {
         &self,
         request: Request<v1::WatchSitesRequest>,
     ) -> Result<Response<Self::WatchSitesStream>, Status> {
-        min_interval(request.into_inner().max_rate_hz)?;
-        Err(Status::unavailable(HAZARD_UNAVAILABLE))
+        let req = request.into_inner();
+        let interval = min_interval(req.max_rate_hz)?;
+        let top_k = req.top_k.max(1) as usize;
+        let rx = self.state.snapshots.clone();
+        let shutdown = self.state.shutdown.clone();
+        // One message per new assessment (by its DEM time), at most max_rate_hz.
+        let stream = futures::stream::unfold((rx, None::<u64>), move |(mut rx, last)| async move {
+            loop {
+                let answer = {
+                    let s = rx.borrow_and_update().clone();
+                    super::sites(&s).ok().filter(|h| Some(h.t_ns) != last)
+                };
+                if let Some(h) = answer {
+                    let msg = v1::LandingSites {
+                        sites: h
+                            .assessment
+                            .selection
+                            .sites
+                            .iter()
+                            .take(top_k)
+                            .map(outputs::landing_site)
+                            .collect(),
+                        t_ns: h.t_ns,
+                    };
+                    return Some((Ok(msg), (rx, Some(h.t_ns))));
+                }
+                rx.changed().await.ok()?;
+                tokio::time::sleep(interval).await;
+            }
+        });
+        let stream = futures::StreamExt::take_until(stream, shutdown_started(shutdown));
+        Ok(Response::new(Box::pin(stream)))
     }
 
     async fn get_stats(

@@ -18,7 +18,7 @@ use serde_json::{Value, json};
 use pinpoint_proto::convert::outputs;
 use pinpoint_proto::{json as pjson, v1};
 
-use super::{ApiState, HAZARD_LAYERS, HAZARD_UNAVAILABLE, shutdown_started};
+use super::{ApiState, shutdown_started};
 
 /// Most `state` events per second on `/api/v1/events`.
 const EVENTS_MAX_RATE_HZ: f64 = 10.0;
@@ -89,15 +89,29 @@ async fn get_stats(State(s): State<ApiState>) -> Response {
     proto_json("pinpoint.v1.Stats", &s.stats())
 }
 
-async fn get_site(Query(q): Query<HashMap<String, String>>) -> Response {
-    if let Err(r) = parse_u32(&q, "top_k") {
-        return r;
+async fn get_site(State(s): State<ApiState>, Query(q): Query<HashMap<String, String>>) -> Response {
+    let top_k = match parse_u32(&q, "top_k") {
+        Ok(k) => k.unwrap_or(1).max(1) as usize,
+        Err(r) => return r,
+    };
+    let snap = s.snapshot();
+    match super::sites(&snap) {
+        Ok(h) => {
+            let wire = pinpoint_proto::v1::LandingSites {
+                sites: h
+                    .assessment
+                    .selection
+                    .sites
+                    .iter()
+                    .take(top_k)
+                    .map(outputs::landing_site)
+                    .collect(),
+                t_ns: h.t_ns,
+            };
+            proto_json("pinpoint.v1.LandingSites", &wire)
+        }
+        Err(reason) => error(StatusCode::SERVICE_UNAVAILABLE, "unavailable", reason),
     }
-    error(
-        StatusCode::SERVICE_UNAVAILABLE,
-        "unavailable",
-        HAZARD_UNAVAILABLE,
-    )
 }
 
 async fn get_hazard(
@@ -110,39 +124,35 @@ async fn get_hazard(
             "bad_request",
             format!(
                 "query parameter `layer` is required; one of {}",
-                HAZARD_LAYERS.join(", ")
+                super::layer_names()
             ),
         );
     };
-    if !HAZARD_LAYERS.contains(&layer.as_str()) {
-        return error(
-            StatusCode::BAD_REQUEST,
-            "bad_request",
-            format!(
-                "unknown layer {layer:?}; one of {}",
-                HAZARD_LAYERS.join(", ")
-            ),
-        );
-    }
-    if layer != outputs::ELEVATION_LAYER {
-        return error(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "unavailable",
-            format!(
-                "layer {layer:?}: {HAZARD_UNAVAILABLE} (only \"{}\" is)",
-                outputs::ELEVATION_LAYER
-            ),
-        );
-    }
     let (region, stride) = match region_query(&q, &["layer"]) {
         Ok(v) => v,
         Err(r) => return r,
     };
-    let dem = match snapshot_dem(&s) {
-        Ok(d) => d,
-        Err(r) => return r,
+    let snap = s.snapshot();
+    let answer = match super::hazard_layers(&snap, std::slice::from_ref(layer)) {
+        Ok(a) => a,
+        Err(super::LayerError::Unknown(m)) => {
+            return error(StatusCode::BAD_REQUEST, "bad_request", m);
+        }
+        Err(super::LayerError::Unavailable(m)) => {
+            return error(StatusCode::SERVICE_UNAVAILABLE, "unavailable", m);
+        }
     };
-    match outputs::hazard_elevation(&dem, region.as_ref(), stride) {
+    let map = match answer {
+        super::LayerAnswer::Dem(dem) => outputs::hazard_elevation(&dem, region.as_ref(), stride),
+        super::LayerAnswer::Hazard(h, layers) => outputs::hazard_map(
+            &h.assessment.layers,
+            &layers,
+            region.as_ref(),
+            stride,
+            h.t_ns,
+        ),
+    };
+    match map {
         Ok(h) => proto_json("pinpoint.v1.HazardMap", &h),
         Err(e) => error(StatusCode::BAD_REQUEST, "bad_request", e.0),
     }

@@ -185,6 +185,39 @@ pub fn render(stats: &v1::Stats, snapshot: &Snapshot) -> String {
             snapshot.dem_stats.camera_frames_unplaced as f64,
         ),
         (
+            "pinpoint_hazard_assessments_total",
+            "counter",
+            "Hazard assessments (layers, sites, egress) completed after a fusion.",
+            snapshot.dem_stats.hazards_completed as f64,
+        ),
+        (
+            "pinpoint_hazard_assessments_failed_total",
+            "counter",
+            "Hazard assessments that failed.",
+            snapshot.dem_stats.hazards_failed as f64,
+        ),
+        (
+            "pinpoint_hazard_last_seconds",
+            "gauge",
+            "Wall time of the newest hazard assessment (NaN before the first).",
+            snapshot.dem_stats.last_hazard_s.unwrap_or(f64::NAN),
+        ),
+        (
+            "pinpoint_hazard_max_seconds",
+            "gauge",
+            "Wall time of the longest hazard assessment so far.",
+            snapshot.dem_stats.max_hazard_s,
+        ),
+        (
+            "pinpoint_landing_sites",
+            "gauge",
+            "Ranked landing sites with a feasible egress on the newest DEM.",
+            snapshot
+                .hazard
+                .as_ref()
+                .map_or(0.0, |h| h.assessment.selection.sites.len() as f64),
+        ),
+        (
             "pinpoint_uptime_seconds",
             "gauge",
             "Seconds since the service started.",

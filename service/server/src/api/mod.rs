@@ -13,22 +13,101 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use tokio::sync::watch;
 
 use crate::ingest::Ingestor;
-use crate::snapshot::Snapshot;
+use pinpoint_core::hazard::layers::LAYERS;
+use pinpoint_proto::convert::outputs::ELEVATION_LAYER;
 
-/// Hazard layers the API knows by name. Only `elevation` (the fused DEM) is computed in this
-/// build; the others are answered as unavailable with [`HAZARD_UNAVAILABLE`].
-pub const HAZARD_LAYERS: [&str; 6] = [
-    pinpoint_proto::convert::outputs::ELEVATION_LAYER,
-    "slope",
-    "roughness",
-    "curvature",
-    "safety",
-    "illumination",
-];
+use crate::snapshot::{HazardSnapshot, Snapshot};
 
-/// Why hazard maps, sites and egress paths cannot be answered in this build.
-pub const HAZARD_UNAVAILABLE: &str =
-    "hazard mapping and landing site selection are not in this build's pipeline yet";
+/// Why a hazard-layer request cannot be answered.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LayerError {
+    /// A layer name nobody knows (400 / INVALID_ARGUMENT).
+    Unknown(String),
+    /// Known, but not computed now (503 / UNAVAILABLE), with the reason.
+    Unavailable(String),
+}
+
+/// The layers to serve: the fused DEM alone (the elevation layer, also before any hazard
+/// assessment), or the named layers of the newest assessment.
+#[derive(Debug, Clone)]
+pub enum LayerAnswer {
+    Dem(Arc<pinpoint_core::terrain::cell_mean::Dem>),
+    Hazard(
+        Arc<HazardSnapshot>,
+        Vec<(&'static str, &'static str, Vec<f32>)>,
+    ),
+}
+
+/// Every layer name the API knows, comma-separated.
+pub fn layer_names() -> String {
+    LAYERS
+        .iter()
+        .map(|(n, _)| *n)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Resolves a request for hazard layers (`names` empty: every layer computed).
+pub fn hazard_layers(s: &Snapshot, names: &[String]) -> Result<LayerAnswer, LayerError> {
+    if let Some(bad) = names
+        .iter()
+        .find(|n| !LAYERS.iter().any(|(known, _)| known == n))
+    {
+        return Err(LayerError::Unknown(format!(
+            "unknown hazard layer {bad:?}; known layers: {}",
+            layer_names()
+        )));
+    }
+    let only_elevation = !names.is_empty() && names.iter().all(|n| n == ELEVATION_LAYER);
+    let hazard = match &s.hazard {
+        Ok(h) => h.clone(),
+        Err(u) => {
+            if only_elevation {
+                let dem = s
+                    .dem
+                    .as_ref()
+                    .map_err(|d| LayerError::Unavailable(d.reason.clone()))?;
+                return Ok(LayerAnswer::Dem(dem.clone()));
+            }
+            return Err(LayerError::Unavailable(u.reason.clone()));
+        }
+    };
+    let wanted: Vec<(&'static str, &'static str)> = LAYERS
+        .iter()
+        .filter(|(n, _)| names.is_empty() || names.iter().any(|w| w == n))
+        .copied()
+        .collect();
+    let mut out = Vec::new();
+    for (name, unit) in wanted {
+        match hazard.assessment.layers.layer(name) {
+            Some(values) => out.push((name, unit, values)),
+            None if names.is_empty() => {}
+            None => {
+                return Err(LayerError::Unavailable(format!(
+                    "layer {name:?} is not computed: no sun is configured (hazard.sun_azimuth_deg, hazard.sun_elevation_deg)"
+                )));
+            }
+        }
+    }
+    Ok(LayerAnswer::Hazard(hazard, out))
+}
+
+/// The newest assessment when it has at least one site; otherwise why there is none.
+pub fn sites(s: &Snapshot) -> Result<Arc<HazardSnapshot>, String> {
+    let h = s.hazard.as_ref().map_err(|u| u.reason.clone())?;
+    if h.assessment.selection.sites.is_empty() {
+        let reasons = &h.assessment.selection.reasons;
+        return Err(format!(
+            "no feasible landing site on the newest DEM: {}",
+            if reasons.is_empty() {
+                "no reason recorded".to_owned()
+            } else {
+                reasons.join("; ")
+            }
+        ));
+    }
+    Ok(h.clone())
+}
 
 /// What every handler may read.
 #[derive(Debug, Clone)]

@@ -35,6 +35,7 @@ const TAG_TIEPOINT: u16 = 33922;
 const TAG_TRANSFORMATION: u16 = 34264;
 const TAG_GEO_KEYS: u16 = 34735;
 const TAG_GEO_ASCII: u16 = 34737;
+const TAG_GDAL_METADATA: u16 = 42112;
 const TAG_GDAL_NODATA: u16 = 42113;
 
 const KEY_MODEL_TYPE: u16 = 1024;
@@ -395,6 +396,52 @@ fn decode(bytes: &[u8]) -> Result<GeoRaster, IoError> {
 
 /// Encodes `bands` as the bytes of a float32 GeoTIFF (see the module docs for the tags).
 pub fn geotiff_to_bytes(geometry: &GridGeometry, bands: &[&[f32]]) -> Result<Vec<u8>, IoError> {
+    geotiff_to_bytes_named(geometry, bands, &[])
+}
+
+/// Writes named bands: as [`write_geotiff`], with each band's name as its GDAL description
+/// (`names` empty: no names).
+pub fn write_geotiff_named(
+    path: &Path,
+    geometry: &GridGeometry,
+    bands: &[&[f32]],
+    names: &[&str],
+) -> Result<(), IoError> {
+    let bytes = geotiff_to_bytes_named(geometry, bands, names).map_err(|e| e.at(path))?;
+    write_all(path, &bytes)
+}
+
+/// GDAL's band descriptions: the `GDAL_METADATA` XML (`gdalinfo` shows them as
+/// `Description = ...`, rasterio as `descriptions`).
+fn gdal_metadata(names: &[&str]) -> String {
+    let mut xml = String::from("<GDALMetadata>");
+    for (band, name) in names.iter().enumerate() {
+        let escaped = name
+            .replace('&', "&amp;")
+            .replace('<', "&lt;")
+            .replace('>', "&gt;")
+            .replace('"', "&quot;");
+        xml.push_str(&format!(
+            "<Item name=\"DESCRIPTION\" sample=\"{band}\" role=\"description\">{escaped}</Item>"
+        ));
+    }
+    xml.push_str("</GDALMetadata>");
+    xml
+}
+
+/// [`geotiff_to_bytes`] with band names (see [`write_geotiff_named`]).
+pub fn geotiff_to_bytes_named(
+    geometry: &GridGeometry,
+    bands: &[&[f32]],
+    names: &[&str],
+) -> Result<Vec<u8>, IoError> {
+    if !names.is_empty() && names.len() != bands.len() {
+        return Err(geo_error(format!(
+            "{} band names for {} bands",
+            names.len(),
+            bands.len()
+        )));
+    }
     let geometry = GridGeometry::new(
         geometry.origin_east_m,
         geometry.origin_north_m,
@@ -503,6 +550,12 @@ pub fn geotiff_to_bytes(geometry: &GridGeometry, bands: &[&[f32]]) -> Result<Vec
     ];
     t(dir.write_tag(Tag::Unknown(TAG_GEO_KEYS), keys.as_slice()))?;
     t(dir.write_tag(Tag::Unknown(TAG_GEO_ASCII), CITATION))?;
+    if !names.is_empty() {
+        t(dir.write_tag(
+            Tag::Unknown(TAG_GDAL_METADATA),
+            gdal_metadata(names).as_str(),
+        ))?;
+    }
     if has_nodata {
         t(dir.write_tag(Tag::Unknown(TAG_GDAL_NODATA), "nan"))?;
     }

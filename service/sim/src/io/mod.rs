@@ -15,7 +15,10 @@ pub mod png;
 use std::path::{Path, PathBuf};
 
 pub use flo::{FlowField, read_flo, read_flo_from_bytes, write_flo, write_flo_to_bytes};
-pub use geotiff::{GeoRaster, geotiff_from_bytes, geotiff_to_bytes, read_geotiff, write_geotiff};
+pub use geotiff::{
+    GeoRaster, geotiff_from_bytes, geotiff_to_bytes, geotiff_to_bytes_named, read_geotiff,
+    write_geotiff, write_geotiff_named,
+};
 pub use png::{GrayImage, png_from_bytes, png_to_bytes, read_png, write_png};
 
 /// The name used in errors for data read from or written to memory.

@@ -1,0 +1,139 @@
+//! `pinpoint bench hazard`: hazard layers, site selection and rover egress on simulated
+//! landing-site terrain (pinpoint-sim: craters, rocks, ridges), one thread, with the peers
+//! (gdaldem slope; scikit-image's MCP) run on the same data in the same run where installed.
+//!
+//! - `hazard_1024_ms`: every hazard layer ([`pinpoint_core::hazard::compute`]) of a 1024²
+//!   DEM at 0.25 m (the rolling DEM's finest cell), default lander, one sun;
+//! - `sites_top5_ms`: the top 5 sites on those layers, egress not checked;
+//! - `egress_2048_ms`: a 500 m egress from the centre of a 2048² DEM at 0.5 m, 16 headings;
+//! - `slope_1024_ms` and, with gdal-bin, `gdaldem_ms`, `gdaldem_ratio` and the agreement;
+//! - with the peer venv, the MCP path-cost comparison.
+
+use std::time::Instant;
+
+use pinpoint_core::hazard::illumination::SunDirection;
+use pinpoint_core::hazard::{HazardInput, LanderModel, SiteRequest};
+use pinpoint_core::planning::{EgressRequest, Planner, RoverModel};
+use pinpoint_core::terrain::GridGeometry;
+use pinpoint_sim::{Terrain, TerrainParams, truth};
+use serde_json::json;
+
+/// Median wall time of `runs` calls of `f`, ms.
+fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
+    let mut times: Vec<f64> = (0..runs.max(1))
+        .map(|_| {
+            let t0 = Instant::now();
+            f();
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times.get(times.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// A simulated landing-site DEM (`TerrainParams::landing_site`, rocks included) of `side`²
+/// cells of `cell_m`, centred on the map origin.
+pub fn landing_site_dem(
+    seed: u64,
+    side: usize,
+    cell_m: f64,
+) -> Result<(GridGeometry, Vec<f32>), String> {
+    let terrain =
+        Terrain::try_new(seed, TerrainParams::landing_site()).map_err(|e| e.to_string())?;
+    let grid = GridGeometry::centred(0.0, 0.0, cell_m, side, side).map_err(|e| e.to_string())?;
+    let layers = truth::render(&terrain, &grid).map_err(|e| e.to_string())?;
+    Ok((grid, layers.elevation_m))
+}
+
+/// Runs the benchmark; `runs` timed repetitions of each figure (the median is reported).
+pub fn run(seed: u64, runs: usize) -> Result<serde_json::Value, String> {
+    let lander = LanderModel::default();
+    let rover = RoverModel::default();
+    let sun = SunDirection {
+        azimuth_deg: 135.0,
+        elevation_deg: 15.0,
+    };
+    let (grid, dem) = landing_site_dem(seed, 1024, 0.25)?;
+    let input = HazardInput {
+        elevation_m: &dem,
+        geometry: &grid,
+        sigma_m: None,
+        suns: std::slice::from_ref(&sun),
+    };
+    let mut layers = None;
+    let hazard_1024_ms = median_ms(runs, || {
+        layers = pinpoint_core::hazard::compute(&input, &lander).ok();
+    });
+    let layers = layers.ok_or("hazard layers failed on the benchmark DEM")?;
+    let request = SiteRequest {
+        top_k: 5,
+        suns: vec![sun],
+        ..SiteRequest::default()
+    };
+    let mut selection = None;
+    let sites_top5_ms = median_ms(runs, || {
+        selection = Some(pinpoint_core::hazard::select(
+            &layers, &lander, &request, None,
+        ));
+    });
+    let selection = selection.ok_or("no selection")?;
+    let slope_1024_ms = median_ms(runs, || {
+        let _ = pinpoint_core::hazard::slope::horn_slope_deg(&dem, &grid);
+    });
+
+    let (grid2, dem2) = landing_site_dem(seed, 2048, 0.5)?;
+    let mut planner = Planner::new(&dem2, &grid2, &rover).map_err(|e| e.to_string())?;
+    let egress_request = EgressRequest {
+        distance_m: 500.0,
+        ..EgressRequest::default()
+    };
+    let mut plan = None;
+    let egress_2048_ms = median_ms(runs, || {
+        plan = planner.plan((1024, 1024), &egress_request).ok();
+    });
+    let plan = plan.ok_or("the egress plan failed on the benchmark DEM")?;
+
+    // gdaldem on the same 1024² DEM, where installed.
+    let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
+    let dem_path = dir.path().join("dem_1024.tif");
+    pinpoint_sim::io::write_geotiff(&dem_path, &grid, &[&dem]).map_err(|e| e.to_string())?;
+    let gdal = crate::slope_cmd::compare_with_gdaldem(&dem_path, 0, slope_1024_ms)
+        .map_err(|e| e.to_string())?;
+
+    let c = layers.counts;
+    let mut out = json!({
+        "seed": seed,
+        "runs": runs,
+        "threads": 1,
+        "hazard_grid": {"rows": grid.rows, "cols": grid.cols, "cell_size_m": grid.cell_size_m},
+        "lander": lander,
+        "hazard_1024_ms": hazard_1024_ms,
+        "safe_fraction": c.safe as f64 / c.cells.max(1) as f64,
+        "sites_top5_ms": sites_top5_ms,
+        "sites_found": selection.sites.len(),
+        "slope_1024_ms": slope_1024_ms,
+        "egress_grid": {"rows": grid2.rows, "cols": grid2.cols, "cell_size_m": grid2.cell_size_m},
+        "egress_2048_ms": egress_2048_ms,
+        "egress_feasible": plan.feasible,
+        "egress_length_m": plan.length_m,
+        "egress_expanded_states": plan.expanded_states,
+        "targets": {"hazard_1024_ms": 50.0, "sites_top5_ms": 20.0, "egress_2048_ms": 500.0, "gdaldem_ratio": 2.0},
+    });
+    if let Some(map) = out.as_object_mut() {
+        match gdal {
+            Some(g) => {
+                map.insert("gdaldem".into(), g.clone());
+                if let Some(r) = g.get("gdaldem_ratio") {
+                    map.insert("gdaldem_ratio".into(), r.clone());
+                }
+            }
+            None => {
+                map.insert(
+                    "gdaldem".into(),
+                    json!("gdal-bin is not installed (scripts/gdal-bin.sh installs it)"),
+                );
+            }
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,127 @@
+//! The whole assessment of one DEM: hazard layers, then sites checked in rank order for a
+//! feasible rover egress ([`crate::planning`]). What the tools and the service call.
+
+use crate::hazard::LanderModel;
+use crate::hazard::layers::{self, HazardError, HazardInput, HazardLayers};
+use crate::hazard::sites::{self, Egress, SiteRequest, SiteSelection};
+use crate::planning::{EgressError, EgressRequest, Planner, RoverModel};
+
+/// Why a DEM cannot be assessed.
+#[derive(Debug, thiserror::Error)]
+pub enum AssessError {
+    #[error(transparent)]
+    Hazard(#[from] HazardError),
+    #[error("rover egress: {0}")]
+    Egress(#[from] EgressError),
+}
+
+/// Layers and sites of one DEM.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Assessment {
+    pub layers: HazardLayers,
+    pub selection: SiteSelection,
+    /// How many egress checks ran.
+    pub egress_checks: usize,
+}
+
+/// Computes the layers of `input` and selects sites; with `egress_m > 0`, every candidate in
+/// rank order is checked for a rover path that ends at least `egress_m` away (toward
+/// `objective_m` when given).
+pub fn assess(
+    input: &HazardInput<'_>,
+    lander: &LanderModel,
+    rover: &RoverModel,
+    request: &SiteRequest,
+    egress_m: f64,
+    objective_m: Option<(f64, f64)>,
+) -> Result<Assessment, AssessError> {
+    let layers = layers::compute(input, lander)?;
+    let (selection, egress_checks) =
+        select_with_egress(&layers, lander, rover, request, egress_m, objective_m)?;
+    Ok(Assessment {
+        layers,
+        selection,
+        egress_checks,
+    })
+}
+
+/// Site selection on computed layers with the egress check (see [`assess`]); also returns how
+/// many egress checks ran.
+pub fn select_with_egress(
+    layers: &HazardLayers,
+    lander: &LanderModel,
+    rover: &RoverModel,
+    request: &SiteRequest,
+    egress_m: f64,
+    objective_m: Option<(f64, f64)>,
+) -> Result<(SiteSelection, usize), AssessError> {
+    if egress_m == 0.0 {
+        return Ok((sites::select(layers, lander, request, None), 0));
+    }
+    let egress_request = EgressRequest {
+        distance_m: egress_m,
+        objective_m,
+        max_expansions: None,
+    };
+    // Checks the request once, up front, so that a bad one is an error and not a refusal.
+    let mut planner = Planner::new(&layers.elevation_m, &layers.geometry, rover)?;
+    if !(egress_m.is_finite() && egress_m > 0.0) {
+        return Err(EgressError::BadDistance(egress_m).into());
+    }
+    let mut checks = 0usize;
+    let mut failure: Option<EgressError> = None;
+    let g = layers.geometry;
+    let mut check = |row: usize, col: usize| -> Egress {
+        // No search when no cell of the map is far enough (a window smaller than the egress).
+        let (x, y) = g.cell_centre(row, col);
+        let (east, north) = (g.origin_east_m, g.origin_north_m);
+        let (far_e, far_s) = (
+            east + g.cols as f64 * g.cell_size_m,
+            north - g.rows as f64 * g.cell_size_m,
+        );
+        let farthest = (x - east)
+            .abs()
+            .max((far_e - x).abs())
+            .hypot((y - north).abs().max((y - far_s).abs()));
+        if farthest < egress_m {
+            return Egress {
+                feasible: false,
+                length_m: 0.0,
+                reach_m: 0.0,
+                waypoints_m: Vec::new(),
+                reason: Some(format!(
+                    "no point of the map lies {egress_m} m from the site (the farthest corner is {farthest:.1} m away)"
+                )),
+            };
+        }
+        checks += 1;
+        match planner.plan((row, col), &egress_request) {
+            Ok(plan) => Egress {
+                feasible: plan.feasible,
+                length_m: plan.length_m,
+                reach_m: plan.end_distance_m,
+                waypoints_m: plan.waypoints_m,
+                reason: plan.reason,
+            },
+            Err(e) => {
+                let reason = e.to_string();
+                failure.get_or_insert(e);
+                Egress {
+                    feasible: false,
+                    length_m: 0.0,
+                    reach_m: 0.0,
+                    waypoints_m: Vec::new(),
+                    reason: Some(reason),
+                }
+            }
+        }
+    };
+    let selection = sites::select(layers, lander, request, Some(&mut check));
+    if let Some(e) = failure
+        && selection.sites.is_empty()
+        && !matches!(e, EgressError::StartUnknown { .. })
+    {
+        return Err(e.into());
+    }
+    Ok((selection, checks))
+}

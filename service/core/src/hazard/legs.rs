@@ -1,0 +1,341 @@
+//! How the lander rests on its legs at one site and yaw.
+//!
+//! Each pad rests on the highest ground under it (the pad-disc maximum of the DEM, sampled
+//! bilinearly at the pad's centre). A rigid lander on hard ground comes to rest on the upper
+//! convex hull of the pad points: the resting plane passes through three pads, has no pad point
+//! above it, and its triangle holds the lander's centre. Where two such planes exist (the
+//! centre on a shared edge: the lander can rock between them), the steeper one is taken.
+//!
+//! A leg's step is the height of its pad point above the footprint's fitted terrain plane: a
+//! rock or a hole under that leg. The strain on a leg is |step| / `max_step_m` (the stroke the
+//! leg can absorb): a leg is over-strained above 1.
+
+use crate::hazard::LanderModel;
+
+/// Most legs a model may have ([`LanderModel::validate`]).
+pub const MAX_LEGS: usize = 8;
+
+/// The lander at rest at one site and yaw.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LegContact {
+    /// Tilt of the resting plane, degrees.
+    pub tilt_deg: f64,
+    /// Gradient of the resting plane, dz/deast and dz/dnorth.
+    pub gradient: (f64, f64),
+    /// Height of the resting plane under the lander's centre, m.
+    pub plane_at_centre_m: f64,
+    /// Largest leg strain, |step| / max_step_m.
+    pub strain: f64,
+    /// Each leg's step (pad point minus the terrain plane), m; the first `legs` are used.
+    pub steps_m: [f64; MAX_LEGS],
+    pub legs: usize,
+}
+
+impl LegContact {
+    /// Whether the lander rests within its tilt limit with no leg over-strained.
+    pub fn within_limits(&self, lander: &LanderModel) -> bool {
+        self.tilt_deg <= lander.max_tilt_deg && self.strain <= 1.0
+    }
+}
+
+/// The terrain plane fitted over the footprint: height at the centre and gradient.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TerrainPlane {
+    pub centre_m: f64,
+    pub gradient: (f64, f64),
+}
+
+/// Rests the lander at `yaw_rad` on pads whose heights `pad_height_m(east, north)` gives at
+/// offsets from the centre (None: unknown ground under a pad, so no contact can be computed).
+pub fn rest(
+    lander: &LanderModel,
+    yaw_rad: f64,
+    terrain: &TerrainPlane,
+    mut pad_height_m: impl FnMut(f64, f64) -> Option<f64>,
+) -> Option<LegContact> {
+    let legs = lander.leg_count.min(MAX_LEGS);
+    let mut pts = [(0.0f64, 0.0f64, 0.0f64); MAX_LEGS];
+    for (slot, (e, n)) in pts.iter_mut().zip(lander.leg_offsets_m(yaw_rad)) {
+        let h = pad_height_m(e, n)?;
+        if !h.is_finite() {
+            return None;
+        }
+        *slot = (e, n, h);
+    }
+    let pts = pts.get(..legs)?;
+    let mut steps_m = [0.0; MAX_LEGS];
+    let mut strain = 0.0f64;
+    for (step, &(e, n, h)) in steps_m.iter_mut().zip(pts) {
+        *step = h - (terrain.centre_m + terrain.gradient.0 * e + terrain.gradient.1 * n);
+        strain = strain.max(step.abs() / lander.max_step_m);
+    }
+    let (gradient, centre) = support_plane(pts).or_else(|| least_squares_plane(pts))?;
+    Some(LegContact {
+        tilt_deg: gradient.0.hypot(gradient.1).atan().to_degrees(),
+        gradient,
+        plane_at_centre_m: centre,
+        strain,
+        steps_m,
+        legs,
+    })
+}
+
+/// One leg of a [`LegStencil`]: the nearest cell's (row, col) offset, and the leg's exact
+/// (east, north) offset, m.
+pub type LegCell = (isize, isize, f64, f64);
+
+/// The legs of every allowed yaw placed at the nearest cells, for the per-cell layer: yaws
+/// that repeat modulo the legs' symmetry (360° / legs) are kept once.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LegStencil {
+    /// (yaw, per leg: (row offset, col offset, east offset m, north offset m)).
+    yaws: Vec<(f64, Vec<LegCell>)>,
+}
+
+impl LegStencil {
+    /// The stencil of `lander` on cells of `cell_m`.
+    pub fn new(lander: &LanderModel, cell_m: f64) -> LegStencil {
+        let period = 360.0 / lander.leg_count as f64;
+        let mut seen: Vec<f64> = Vec::new();
+        let mut yaws = Vec::new();
+        for &yaw in &lander.yaw_deg {
+            let reduced = yaw.rem_euclid(period);
+            if seen.iter().any(|s| (s - reduced).abs() < 1e-9) {
+                continue;
+            }
+            seen.push(reduced);
+            let legs = lander
+                .leg_offsets_m(yaw.to_radians())
+                .map(|(e, n)| {
+                    let (dc, dr) = ((e / cell_m).round(), (-n / cell_m).round());
+                    (dr as isize, dc as isize, e, n)
+                })
+                .collect();
+            yaws.push((yaw, legs));
+        }
+        LegStencil { yaws }
+    }
+
+    /// The yaws, with their legs' (row, col, east m, north m) offsets.
+    pub fn yaws(&self) -> &[(f64, Vec<LegCell>)] {
+        &self.yaws
+    }
+}
+
+/// The quick form of [`rest`] for the layer: (tan of the resting tilt, strain) on pad points
+/// given as (east, north, height) offsets.
+pub fn quick_rest(
+    lander: &LanderModel,
+    terrain: &TerrainPlane,
+    pts: &[(f64, f64, f64)],
+) -> Option<(f64, f64)> {
+    let mut strain = 0.0f64;
+    for &(e, n, h) in pts {
+        let step = h - (terrain.centre_m + terrain.gradient.0 * e + terrain.gradient.1 * n);
+        strain = strain.max(step.abs());
+    }
+    let gradient = match pts {
+        [a, b, c] => plane_through(*a, *b, *c)?.0,
+        [p0, p1, p2, p3] => {
+            // A square of legs rests on the higher diagonal and rocks between the two
+            // triangles on it (the centre is on that diagonal): the steeper one counts.
+            let (x, y) = if p0.2 + p2.2 >= p1.2 + p3.2 {
+                (plane_through(*p0, *p1, *p2)?, plane_through(*p0, *p2, *p3)?)
+            } else {
+                (plane_through(*p1, *p2, *p3)?, plane_through(*p1, *p3, *p0)?)
+            };
+            if x.0.0 * x.0.0 + x.0.1 * x.0.1 >= y.0.0 * y.0.0 + y.0.1 * y.0.1 {
+                x.0
+            } else {
+                y.0
+            }
+        }
+        _ => support_plane(pts).or_else(|| least_squares_plane(pts))?.0,
+    };
+    Some((
+        (gradient.0 * gradient.0 + gradient.1 * gradient.1).sqrt(),
+        strain / lander.max_step_m,
+    ))
+}
+
+/// The steepest plane through three pad points with no pad above it and the centre (0, 0) in
+/// its triangle: (gradient, height at the centre).
+fn support_plane(pts: &[(f64, f64, f64)]) -> Option<((f64, f64), f64)> {
+    let n = pts.len();
+    let scale = pts
+        .iter()
+        .fold(0.0f64, |m, p| m.max(p.0.abs()).max(p.1.abs()));
+    let tol = 1e-9 * scale.max(1.0);
+    let mut best: Option<((f64, f64), f64)> = None;
+    for i in 0..n {
+        for j in i + 1..n {
+            for k in j + 1..n {
+                let (Some(&a), Some(&b), Some(&c)) = (pts.get(i), pts.get(j), pts.get(k)) else {
+                    continue;
+                };
+                let Some(plane) = plane_through(a, b, c) else {
+                    continue;
+                };
+                if !contains_origin(a, b, c, tol) {
+                    continue;
+                }
+                let height = |p: &(f64, f64, f64)| plane.1 + plane.0.0 * p.0 + plane.0.1 * p.1;
+                if pts.iter().any(|p| p.2 > height(p) + 1e-9) {
+                    continue;
+                }
+                let steeper = best.is_none_or(|(g, _)| plane.0.0.hypot(plane.0.1) > g.0.hypot(g.1));
+                if steeper {
+                    best = Some(plane);
+                }
+            }
+        }
+    }
+    best
+}
+
+/// The plane z = c + gx·e + gy·n through three points (None when they are collinear in plan).
+fn plane_through(
+    a: (f64, f64, f64),
+    b: (f64, f64, f64),
+    c: (f64, f64, f64),
+) -> Option<((f64, f64), f64)> {
+    let (ux, uy, uz) = (b.0 - a.0, b.1 - a.1, b.2 - a.2);
+    let (vx, vy, vz) = (c.0 - a.0, c.1 - a.1, c.2 - a.2);
+    let det = ux * vy - uy * vx;
+    if det.abs() < 1e-12 {
+        return None;
+    }
+    let gx = (uz * vy - uy * vz) / det;
+    let gy = (ux * vz - uz * vx) / det;
+    let c0 = a.2 - gx * a.0 - gy * a.1;
+    Some(((gx, gy), c0))
+}
+
+/// Whether (0, 0) lies in the plan triangle abc (edges included, within `tol`).
+fn contains_origin(a: (f64, f64, f64), b: (f64, f64, f64), c: (f64, f64, f64), tol: f64) -> bool {
+    let edge = |p: (f64, f64, f64), q: (f64, f64, f64)| (q.0 - p.0) * (-p.1) - (q.1 - p.1) * (-p.0);
+    let (d1, d2, d3) = (edge(a, b), edge(b, c), edge(c, a));
+    let scale = tol * 10.0;
+    let neg = d1 < -scale || d2 < -scale || d3 < -scale;
+    let pos = d1 > scale || d2 > scale || d3 > scale;
+    !(neg && pos)
+}
+
+/// Least-squares plane through the pad points (a fallback that a valid lander never needs).
+fn least_squares_plane(pts: &[(f64, f64, f64)]) -> Option<((f64, f64), f64)> {
+    let n = pts.len() as f64;
+    let (me, mn, mz) = pts.iter().fold((0.0, 0.0, 0.0), |s, p| {
+        (s.0 + p.0 / n, s.1 + p.1 / n, s.2 + p.2 / n)
+    });
+    let (mut see, mut snn, mut sen, mut sez, mut snz) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in pts {
+        let (e, no, z) = (p.0 - me, p.1 - mn, p.2 - mz);
+        see += e * e;
+        snn += no * no;
+        sen += e * no;
+        sez += e * z;
+        snz += no * z;
+    }
+    let det = see * snn - sen * sen;
+    if det.abs() < 1e-12 {
+        return None;
+    }
+    let gx = (sez * snn - snz * sen) / det;
+    let gy = (snz * see - sez * sen) / det;
+    Some(((gx, gy), mz - gx * me - gy * mn))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn flat() -> TerrainPlane {
+        TerrainPlane {
+            centre_m: 0.0,
+            gradient: (0.0, 0.0),
+        }
+    }
+
+    #[test]
+    fn on_a_plane_the_lander_takes_its_tilt_and_no_strain() {
+        let lander = LanderModel::default();
+        let terrain = TerrainPlane {
+            centre_m: 3.0,
+            gradient: (0.1, 0.0),
+        };
+        let c = rest(&lander, 0.3, &terrain, |e, _| Some(3.0 + 0.1 * e)).unwrap();
+        assert!((c.tilt_deg - 0.1f64.atan().to_degrees()).abs() < 1e-9);
+        assert!(c.strain < 1e-9);
+        assert!((c.plane_at_centre_m - 3.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_rock_under_one_leg_tilts_and_strains() {
+        let lander = LanderModel::default(); // 4 legs at 2 m, max step 0.2 m
+        // A 0.3 m rock under the first leg (east at yaw 0).
+        let c = rest(&lander, 0.0, &flat(), |e, _| {
+            Some(if e > 1.5 { 0.3 } else { 0.0 })
+        })
+        .unwrap();
+        assert!((c.strain - 1.5).abs() < 1e-9, "{}", c.strain);
+        assert!(!c.within_limits(&lander));
+        // It rests on the rock and two neighbours: 0.3 m over 2 m on the diagonal plane.
+        assert!(c.tilt_deg > 4.0, "{}", c.tilt_deg);
+        // Yawed by 45 degrees, the legs straddle the rock.
+        let c = rest(&lander, 45f64.to_radians(), &flat(), |e, n| {
+            Some(if e > 1.5 && n.abs() < 0.3 { 0.3 } else { 0.0 })
+        })
+        .unwrap();
+        assert!(c.strain < 1e-9 && c.tilt_deg < 1e-9);
+    }
+
+    #[test]
+    fn the_quick_form_agrees_with_the_exact_one() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for legs in [3usize, 4, 5, 6] {
+            let lander = LanderModel {
+                leg_count: legs,
+                ..LanderModel::default()
+            };
+            for _ in 0..200 {
+                let yaw: f64 = rng.random_range(0.0..6.3);
+                let hs: Vec<f64> = (0..legs).map(|_| rng.random_range(-0.3..0.3)).collect();
+                let terrain = TerrainPlane {
+                    centre_m: rng.random_range(-0.1..0.1),
+                    gradient: (rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1)),
+                };
+                let offsets: Vec<(f64, f64)> = lander.leg_offsets_m(yaw).collect();
+                let mut k = 0;
+                let exact = rest(&lander, yaw, &terrain, |_, _| {
+                    k += 1;
+                    Some(hs[k - 1])
+                })
+                .unwrap();
+                let pts: Vec<(f64, f64, f64)> = offsets
+                    .iter()
+                    .zip(&hs)
+                    .map(|(&(e, n), &h)| (e, n, h))
+                    .collect();
+                let (tan, strain) = quick_rest(&lander, &terrain, &pts).unwrap();
+                assert!(
+                    (tan.atan().to_degrees() - exact.tilt_deg).abs() < 1e-9,
+                    "{legs}"
+                );
+                assert!((strain - exact.strain).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn three_legs_rest_on_their_own_plane_and_unknown_ground_is_none() {
+        let lander = LanderModel {
+            leg_count: 3,
+            ..LanderModel::default()
+        };
+        let c = rest(&lander, 0.0, &flat(), |_, n| Some(0.05 * n)).unwrap();
+        assert!((c.gradient.1 - 0.05).abs() < 1e-9 && c.gradient.0.abs() < 1e-9);
+        assert!(rest(&lander, 0.0, &flat(), |_, _| None).is_none());
+        assert!(rest(&lander, 0.0, &flat(), |_, _| Some(f64::NAN)).is_none());
+    }
+}

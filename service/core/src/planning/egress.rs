@@ -1,0 +1,557 @@
+//! The egress search: A* over (cell, heading) states from a landing site to the goal cells.
+
+use super::goal::Goal;
+use super::lattice::{HEADINGS, Lattice};
+use super::queue::RadixHeap;
+use super::rover::{RoverError, RoverModel};
+use super::scratch::{CLOSED, NONE, SOURCE, StateTable};
+use super::stencil::Stencils;
+use super::traversability::{Blocked, Limits, PathState, Pose};
+use crate::terrain::{GridError, GridGeometry};
+
+/// Cost units per cell size: costs are summed as integers (1/4096 of a cell), so the search
+/// is exact and its heuristic consistent to the last unit. A `u32` holds the cost of about a
+/// million cell lengths; moves past that are not searched.
+const UNITS_PER_CELL: f64 = 4096.0;
+
+/// What an egress must achieve.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EgressRequest {
+    /// Straight-line distance from the start that the path must reach, m (0: no egress
+    /// needed, trivially feasible).
+    pub distance_m: f64,
+    /// An objective point (east, north) in the map frame: the path must end within ±30° of
+    /// its bearing, or at it when it is closer (see [`super::goal`]).
+    pub objective_m: Option<(f64, f64)>,
+    /// Stop after expanding this many states (infeasible, with the reason saying so).
+    pub max_expansions: Option<usize>,
+}
+
+impl Default for EgressRequest {
+    fn default() -> Self {
+        EgressRequest {
+            distance_m: 500.0,
+            objective_m: None,
+            max_expansions: None,
+        }
+    }
+}
+
+/// The answer to an egress request.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct EgressPlan {
+    /// Whether a traversable path reaches a goal cell.
+    pub feasible: bool,
+    /// Length driven, m (0 when infeasible).
+    pub length_m: f64,
+    /// Cost: length times the terrain cost factor, summed over the path's poses, m.
+    pub cost: f64,
+    /// Map-frame (east, north) of the path's start, the cells where it changes direction,
+    /// and its end, m.
+    pub waypoints_m: Vec<(f64, f64)>,
+    /// Every state of the path, start first.
+    pub path: Vec<PathState>,
+    /// Straight-line distance from the start to the path's end, m.
+    pub end_distance_m: f64,
+    /// States expanded by the search.
+    pub expanded_states: usize,
+    /// Why the egress is infeasible (None when feasible).
+    pub reason: Option<String>,
+}
+
+impl EgressPlan {
+    fn infeasible(expanded_states: usize, reason: String) -> EgressPlan {
+        EgressPlan {
+            feasible: false,
+            length_m: 0.0,
+            cost: 0.0,
+            waypoints_m: Vec::new(),
+            path: Vec::new(),
+            end_distance_m: 0.0,
+            expanded_states,
+            reason: Some(reason),
+        }
+    }
+}
+
+/// Why an egress request cannot be planned (bad input; an impossible egress is an
+/// [`EgressPlan`] with `feasible == false`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EgressError {
+    #[error(transparent)]
+    Rover(#[from] RoverError),
+    #[error("grid: {0}")]
+    Grid(#[from] GridError),
+    #[error("the DEM has {got} values, expected rows * cols = {expected}")]
+    DemLength { expected: usize, got: usize },
+    #[error("start cell ({row}, {col}) is off the {rows} x {cols} grid")]
+    StartOffGrid {
+        row: usize,
+        col: usize,
+        rows: usize,
+        cols: usize,
+    },
+    #[error("start cell ({row}, {col}) has no elevation (nodata)")]
+    StartUnknown { row: usize, col: usize },
+    #[error("distance_m must be finite and >= 0, got {0}")]
+    BadDistance(f64),
+    #[error("objective_m must be finite, got ({0}, {1})")]
+    BadObjective(f64, f64),
+    #[error("heuristic weight must be finite and >= 1, got {0}")]
+    BadHeuristicWeight(f64),
+}
+
+/// Checks a DEM, its grid and a rover.
+pub(super) fn check_inputs(
+    elevation_m: &[f32],
+    geometry: &GridGeometry,
+    rover: &RoverModel,
+) -> Result<(), EgressError> {
+    rover.validate()?;
+    GridGeometry::new(
+        geometry.origin_east_m,
+        geometry.origin_north_m,
+        geometry.cell_size_m,
+        geometry.rows,
+        geometry.cols,
+    )?;
+    if elevation_m.len() != geometry.len() {
+        return Err(EgressError::DemLength {
+            expected: geometry.len(),
+            got: elevation_m.len(),
+        });
+    }
+    Ok(())
+}
+
+/// Checks a start and a request on a checked DEM; returns the goal.
+pub(super) fn check_request(
+    elevation_m: &[f32],
+    geometry: &GridGeometry,
+    start: (usize, usize),
+    request: &EgressRequest,
+) -> Result<Goal, EgressError> {
+    let (row, col) = start;
+    if row >= geometry.rows || col >= geometry.cols {
+        return Err(EgressError::StartOffGrid {
+            row,
+            col,
+            rows: geometry.rows,
+            cols: geometry.cols,
+        });
+    }
+    if !elevation_m
+        .get(geometry.index(row, col))
+        .is_some_and(|z| z.is_finite())
+    {
+        return Err(EgressError::StartUnknown { row, col });
+    }
+    if !(request.distance_m.is_finite() && request.distance_m >= 0.0) {
+        return Err(EgressError::BadDistance(request.distance_m));
+    }
+    let objective = match request.objective_m {
+        Some((e, n)) if !(e.is_finite() && n.is_finite()) => {
+            return Err(EgressError::BadObjective(e, n));
+        }
+        Some((e, n)) => {
+            let (e0, n0) = geometry.cell_centre(row, col);
+            Some(((e - e0, n - n0), geometry.cell_of(e, n)))
+        }
+        None => None,
+    };
+    Ok(Goal::new(
+        start,
+        geometry.cell_size_m,
+        request.distance_m,
+        objective,
+    ))
+}
+
+/// How many moves each kind of block stopped, for the reasons.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(super) struct Tally([usize; 6]);
+
+impl Tally {
+    pub(super) fn add(&mut self, b: Blocked) {
+        if let Some(n) = self.0.get_mut(b as usize) {
+            *n += 1;
+        }
+    }
+
+    /// "pitch over max_pitch_deg (12), step over max_step_m (3)", largest first.
+    pub(super) fn describe(&self) -> String {
+        let mut kinds: Vec<(usize, Blocked)> = Blocked::ALL
+            .iter()
+            .zip(self.0)
+            .filter(|(_, n)| *n > 0)
+            .map(|(b, n)| (n, *b))
+            .collect();
+        kinds.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+        let parts: Vec<String> = kinds
+            .iter()
+            .map(|(n, b)| format!("{} ({n})", b.describe()))
+            .collect();
+        if parts.is_empty() {
+            "nothing".into()
+        } else {
+            parts.join(", ")
+        }
+    }
+}
+
+/// Plans egress paths on one DEM for one rover. Build it once per DEM: it checks the inputs,
+/// precomputes the wheel stencils of the lattice and keeps its search memory between calls,
+/// so each [`Planner::plan`] after the first allocates nothing once warm. A state's
+/// traversability costs 16 DEM loads, so it is evaluated where the search needs it rather
+/// than cached (a cache of 67 million states on 2048² would cost more to fill than the
+/// search reads).
+#[derive(Debug)]
+pub struct Planner<'a> {
+    z: &'a [f32],
+    geometry: GridGeometry,
+    rover: RoverModel,
+    limits: Limits,
+    lattice: Lattice,
+    stencils: Stencils,
+    table: StateTable,
+    heap: RadixHeap<(u32, u32)>,
+    heuristic_weight: f64,
+}
+
+#[inline]
+fn pack(row: usize, col: usize, heading: usize) -> u32 {
+    ((row << 17) | (col << 4) | heading) as u32
+}
+
+#[inline]
+fn unpack(s: u32) -> (usize, usize, usize) {
+    let s = s as usize;
+    (s >> 17, (s >> 4) & 0x1fff, s & 0xf)
+}
+
+impl<'a> Planner<'a> {
+    /// A planner for `rover` on the DEM `elevation_m` (row-major on `geometry`, NaN unknown).
+    pub fn new(
+        elevation_m: &'a [f32],
+        geometry: &GridGeometry,
+        rover: &RoverModel,
+    ) -> Result<Self, EgressError> {
+        check_inputs(elevation_m, geometry, rover)?;
+        let limits = Limits::new(rover);
+        let lattice = Lattice::new(rover, geometry.cell_size_m);
+        let stencils = Stencils::new(&limits, &lattice, geometry.cols, geometry.cell_size_m);
+        Ok(Planner {
+            z: elevation_m,
+            geometry: *geometry,
+            rover: rover.clone(),
+            limits,
+            lattice,
+            stencils,
+            table: StateTable::default(),
+            heap: RadixHeap::default(),
+            heuristic_weight: 1.0,
+        })
+    }
+
+    /// Weights the heuristic by `w >= 1` (weighted A*): the search expands far fewer states
+    /// where many paths cost nearly the same (rough ground), and the path found costs at most
+    /// `w` times the cheapest. Feasibility is decided the same way: the search still runs
+    /// until the reachable states run out before it answers "infeasible". 1 (the default) is
+    /// plain A*, the cheapest path.
+    pub fn set_heuristic_weight(&mut self, w: f64) -> Result<(), EgressError> {
+        if !(w.is_finite() && w >= 1.0) {
+            return Err(EgressError::BadHeuristicWeight(w));
+        }
+        self.heuristic_weight = w;
+        Ok(())
+    }
+
+    pub fn heuristic_weight(&self) -> f64 {
+        self.heuristic_weight
+    }
+
+    pub fn geometry(&self) -> &GridGeometry {
+        &self.geometry
+    }
+
+    pub fn rover(&self) -> &RoverModel {
+        &self.rover
+    }
+
+    pub fn lattice(&self) -> &Lattice {
+        &self.lattice
+    }
+
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    /// The pose of state (row, col, heading) if the rover can stand there, else why not.
+    /// Pose positions are relative to the cell's centre.
+    pub fn state_pose(&self, row: usize, col: usize, heading: usize) -> Result<Pose, Blocked> {
+        let (stencil, reach) = self.stencils.state.get(heading).ok_or(Blocked::OffMap)?;
+        if row >= self.geometry.rows
+            || col >= self.geometry.cols
+            || !reach.fits(row, col, self.geometry.rows, self.geometry.cols)
+        {
+            return Err(Blocked::OffMap);
+        }
+        stencil.pose(&self.limits, self.z, self.geometry.index(row, col))
+    }
+
+    /// Plans an egress from cell `start` (row, col). The rover may leave the start in any of
+    /// the 16 headings it can stand in.
+    pub fn plan(
+        &mut self,
+        start: (usize, usize),
+        request: &EgressRequest,
+    ) -> Result<EgressPlan, EgressError> {
+        let goal = check_request(self.z, &self.geometry, start, request)?;
+        let (rows, cols) = (self.geometry.rows, self.geometry.cols);
+        if request.distance_m == 0.0 {
+            return Ok(EgressPlan {
+                feasible: true,
+                length_m: 0.0,
+                cost: 0.0,
+                waypoints_m: vec![self.geometry.cell_centre(start.0, start.1)],
+                path: Vec::new(),
+                end_distance_m: 0.0,
+                expanded_states: 0,
+                reason: None,
+            });
+        }
+        if !goal.reachable_on(rows, cols) {
+            return Ok(EgressPlan::infeasible(
+                0,
+                format!(
+                    "no cell of the {rows} x {cols} map lies {:.1} m from the start (the farthest \
+                     is {:.1} m away)",
+                    request.distance_m,
+                    goal.farthest_m(rows, cols)
+                ),
+            ));
+        }
+        self.table.reset(rows, cols);
+        self.heap.clear();
+        let units_per_m = UNITS_PER_CELL / self.geometry.cell_size_m;
+        let h_per_m = units_per_m * self.heuristic_weight;
+        let h_units = |row: usize, col: usize| (goal.lower_bound_m(row, col) * h_per_m) as u64;
+        let mut standing = Tally::default();
+        for heading in 0..HEADINGS {
+            match self.state_pose(start.0, start.1, heading) {
+                Ok(_) => {
+                    self.table.set(start.0, start.1, heading, 0, SOURCE);
+                    self.heap.push(
+                        h_units(start.0, start.1),
+                        (0, pack(start.0, start.1, heading)),
+                    );
+                }
+                Err(b) => standing.add(b),
+            }
+        }
+        if self.heap.is_empty() {
+            return Ok(EgressPlan::infeasible(
+                0,
+                format!(
+                    "the rover cannot stand on the start cell in any of the {HEADINGS} headings: {}",
+                    standing.describe()
+                ),
+            ));
+        }
+        let budget = request.max_expansions.unwrap_or(usize::MAX);
+        let mut expanded = 0usize;
+        let mut farthest_m = 0.0f64;
+        let mut blocked = Tally::default();
+        while let Some((_, (g, s))) = self.heap.pop() {
+            let (row, col, heading) = unpack(s);
+            let (g_now, link) = self.table.get(row, col, heading);
+            if link & CLOSED != 0 || g_now != g {
+                continue;
+            }
+            if expanded >= budget {
+                return Ok(EgressPlan::infeasible(
+                    expanded,
+                    format!(
+                        "stopped after max_expansions = {budget} states, {farthest_m:.1} m from \
+                         the start at most"
+                    ),
+                ));
+            }
+            self.table.close(row, col, heading);
+            expanded += 1;
+            farthest_m = farthest_m.max(goal.distance_from_start_m(row, col));
+            if goal.contains(row, col) {
+                return Ok(self.found(&goal, (row, col, heading), g, expanded));
+            }
+            self.expand(
+                row,
+                col,
+                heading,
+                g,
+                &goal,
+                (units_per_m, h_per_m),
+                &mut blocked,
+            );
+        }
+        Ok(EgressPlan::infeasible(
+            expanded,
+            format!(
+                "no traversable path reaches {:.1} m from the start: the rover reaches {farthest_m:.1} \
+                 m at most ({expanded} states searched; moves blocked by {})",
+                request.distance_m,
+                blocked.describe()
+            ),
+        ))
+    }
+
+    /// Relaxes the moves out of a closed state.
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    fn expand(
+        &mut self,
+        row: usize,
+        col: usize,
+        heading: usize,
+        g: u32,
+        goal: &Goal,
+        (units_per_m, h_per_m): (f64, f64),
+        blocked: &mut Tally,
+    ) {
+        let (rows, cols) = (self.geometry.rows, self.geometry.cols);
+        let base = row * cols + col;
+        let Some(moves) = self.stencils.moves.get(heading) else {
+            return;
+        };
+        // The destinations' table words first: three independent loads, so their cache
+        // misses overlap (with each other and with the start pose below).
+        let mut dest = [None; 3];
+        for (d, ms) in dest.iter_mut().zip(moves) {
+            if ms.reach.fits(row, col, rows, cols) {
+                let (dr, dc) = ms.mv.d_row_col();
+                let (r1, c1) = ((row as isize + dr) as usize, (col as isize + dc) as usize);
+                *d = Some((r1, c1, self.table.get(r1, c1, ms.mv.to)));
+            } else {
+                blocked.add(Blocked::OffMap);
+            }
+        }
+        let Some((here, _)) = self.stencils.state.get(heading) else {
+            return;
+        };
+        let Ok(start_pose) = here.pose(&self.limits, self.z, base) else {
+            return;
+        };
+        let start_factor = self.limits.cost_factor(&start_pose);
+        for (ms, d) in moves.iter().zip(dest) {
+            let Some((r1, c1, (g1, link1))) = d else {
+                continue;
+            };
+            if link1 & CLOSED != 0 {
+                continue;
+            }
+            let least_units = (ms.mv.length_m * units_per_m).ceil() as u32;
+            let Some(least) = g.checked_add(least_units).filter(|&l| l < g1) else {
+                continue;
+            };
+            let mut prev = start_pose;
+            let mut prev_factor = start_factor;
+            let mut cost_m = 0.0;
+            let mut ok = true;
+            for stencil in &ms.poses {
+                let pose = match stencil.pose(&self.limits, self.z, base) {
+                    Ok(p) => p,
+                    Err(b) => {
+                        blocked.add(b);
+                        ok = false;
+                        break;
+                    }
+                };
+                if prev.step_to_m(&pose) > self.limits.max_step_m {
+                    blocked.add(Blocked::Step);
+                    ok = false;
+                    break;
+                }
+                let factor = self.limits.cost_factor(&pose);
+                cost_m += ms.segment_m * (prev_factor + factor) / 2.0;
+                (prev, prev_factor) = (pose, factor);
+            }
+            if !ok {
+                continue;
+            }
+            let units = ((cost_m * units_per_m).ceil() as u32).max(least_units);
+            let g_new = g.saturating_add(units).max(least);
+            if g_new < g1 {
+                self.table.set(r1, c1, ms.mv.to, g_new, ms.mv.id() as u8);
+                let f = u64::from(g_new) + (goal.lower_bound_m(r1, c1) * h_per_m) as u64;
+                self.heap.push(f, (g_new, pack(r1, c1, ms.mv.to)));
+            }
+        }
+    }
+
+    /// The plan ending at a goal state.
+    fn found(
+        &self,
+        goal: &Goal,
+        end: (usize, usize, usize),
+        g: u32,
+        expanded: usize,
+    ) -> EgressPlan {
+        let mut path = vec![PathState {
+            row: end.0,
+            col: end.1,
+            heading: end.2,
+        }];
+        let mut length_m = 0.0;
+        let (mut row, mut col, mut heading) = end;
+        // Each step goes back one move; a path has at most one state per (cell, heading).
+        for _ in 0..self.geometry.len() * HEADINGS {
+            let (_, link) = self.table.get(row, col, heading);
+            let id = link & !CLOSED;
+            if id == SOURCE || id == NONE {
+                break;
+            }
+            let Some(mv) = self.lattice.by_id(id as usize) else {
+                break;
+            };
+            let (dr, dc) = mv.d_row_col();
+            length_m += mv.length_m;
+            (row, col, heading) = (
+                (row as isize - dr) as usize,
+                (col as isize - dc) as usize,
+                mv.from,
+            );
+            path.push(PathState { row, col, heading });
+        }
+        path.reverse();
+        let mut waypoints_m = Vec::new();
+        for (i, s) in path.iter().enumerate() {
+            let turns_here = path
+                .get(i + 1)
+                .is_some_and(|next| next.heading != s.heading);
+            if i == 0 || i + 1 == path.len() || turns_here {
+                waypoints_m.push(self.geometry.cell_centre(s.row, s.col));
+            }
+        }
+        EgressPlan {
+            feasible: true,
+            length_m,
+            cost: f64::from(g) * self.geometry.cell_size_m / UNITS_PER_CELL,
+            waypoints_m,
+            end_distance_m: goal.distance_from_start_m(end.0, end.1),
+            path,
+            expanded_states: expanded,
+            reason: None,
+        }
+    }
+}
+
+/// Plans one egress (builds a [`Planner`]; keep one to plan several starts on one DEM).
+pub fn plan_egress(
+    elevation_m: &[f32],
+    geometry: &GridGeometry,
+    rover: &RoverModel,
+    start: (usize, usize),
+    request: &EgressRequest,
+) -> Result<EgressPlan, EgressError> {
+    Planner::new(elevation_m, geometry, rover)?.plan(start, request)
+}
