@@ -74,6 +74,23 @@ impl PerceptionClient {
         Ok(self.inner.get_landing_site(req).await?.into_inner())
     }
 
+    /// The rover egress path of the site at `site_rank` (0 = best).
+    pub async fn egress_path(&mut self, site_rank: u32) -> Result<v1::EgressPath, ClientError> {
+        let req = v1::GetEgressPathRequest { site_rank };
+        Ok(self.inner.get_egress_path(req).await?.into_inner())
+    }
+
+    /// A stream of ranked sites, one message per new hazard assessment, at most
+    /// `max_rate_hz` a second.
+    pub async fn watch_sites(
+        &mut self,
+        top_k: u32,
+        max_rate_hz: f64,
+    ) -> Result<tonic::Streaming<v1::LandingSites>, ClientError> {
+        let req = v1::WatchSitesRequest { top_k, max_rate_hz };
+        Ok(self.inner.watch_sites(req).await?.into_inner())
+    }
+
     pub async fn dem(&mut self, request: v1::GetDemRequest) -> Result<v1::Dem, ClientError> {
         Ok(self.inner.get_dem(request).await?.into_inner())
     }

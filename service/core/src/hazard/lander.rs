@@ -35,7 +35,8 @@ pub struct LanderModel {
     /// Margin kept between the footprint and the nearest hazard cell, m. Default 0.5.
     pub keep_out_m: f64,
     /// The yaws the lander may touch down at, degrees counterclockwise from east. Default
-    /// 0, 15, ..., 75: with 4 legs every yaw is one of these modulo 90.
+    /// 0, 15, ..., 345: the legs repeat every 90 degrees (the hazard layer evaluates each
+    /// distinct leg pattern once), the solar panel does not.
     pub yaw_deg: Vec<f64>,
     /// The solar panel's normal in the body frame: its azimuth from body +x, counterclockwise,
     /// degrees (default 0: the panel faces forward) ...
@@ -56,7 +57,7 @@ impl Default for LanderModel {
             clearance_m: 0.3,
             body_radius_m: 1.2,
             keep_out_m: 0.5,
-            yaw_deg: vec![0.0, 15.0, 30.0, 45.0, 60.0, 75.0],
+            yaw_deg: (0..24).map(|k| f64::from(k) * 15.0).collect(),
             panel_azimuth_deg: 0.0,
             panel_elevation_deg: 20.0,
         }

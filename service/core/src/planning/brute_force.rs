@@ -4,8 +4,8 @@
 
 use std::collections::VecDeque;
 
-use super::egress::{EgressError, EgressRequest, check_inputs, check_request};
 use super::lattice::{HEADINGS, Lattice};
+use super::request::{EgressError, EgressRequest, check_inputs, check_request};
 use super::rover::RoverModel;
 use super::traversability::{DemView, Limits};
 use crate::terrain::GridGeometry;

@@ -12,9 +12,10 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-use super::egress::{EgressError, EgressRequest, Planner, check_request};
+use super::egress::Planner;
 use super::goal::Goal;
 use super::lattice::{HEADINGS, STEPS};
+use super::request::{EgressError, EgressRequest, check_request};
 use crate::terrain::GridGeometry;
 
 impl Planner<'_> {
