@@ -80,6 +80,20 @@ pub fn run(seed: u64, runs: usize) -> Result<serde_json::Value, String> {
     let slope_1024_ms = median_ms(runs, || {
         let _ = pinpoint_core::hazard::slope::horn_slope_deg(&dem, &grid);
     });
+    // Where the layers' time goes (each stage alone, on the same DEM).
+    use pinpoint_core::hazard::{distance, footprint, illumination};
+    let fit_ms = median_ms(runs, || {
+        let _ = footprint::fit(&dem, &grid, lander.footprint_radius_m, lander.body_radius_m);
+    });
+    let pad_ms = median_ms(runs, || {
+        let _ = footprint::disc_max(&dem, &grid, lander.pad_radius_m.max(grid.cell_size_m / 2.0));
+    });
+    let edt_ms = median_ms(runs, || {
+        let _ = distance::distance_to_hazard_m(&layers.hazard, &grid);
+    });
+    let shadows_ms = median_ms(runs, || {
+        let _ = illumination::shadows(&dem, &grid, &sun);
+    });
 
     let (grid2, dem2) = landing_site_dem(seed, 2048, 0.5)?;
     let mut planner = Planner::new(&dem2, &grid2, &rover).map_err(|e| e.to_string())?;
@@ -109,6 +123,14 @@ pub fn run(seed: u64, runs: usize) -> Result<serde_json::Value, String> {
         "lander": lander,
         "hazard_1024_ms": hazard_1024_ms,
         "safe_fraction": c.safe as f64 / c.cells.max(1) as f64,
+        "hazard_stages_ms": {
+            "slope": slope_1024_ms,
+            "footprint_fit": fit_ms,
+            "pad_max": pad_ms,
+            "distance_transform": edt_ms,
+            "shadows": shadows_ms,
+            "rest (steps, relief, legs, verdict)": hazard_1024_ms - slope_1024_ms - fit_ms - pad_ms - edt_ms - shadows_ms,
+        },
         "sites_top5_ms": sites_top5_ms,
         "sites_found": selection.sites.len(),
         "slope_1024_ms": slope_1024_ms,

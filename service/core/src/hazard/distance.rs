@@ -18,12 +18,31 @@ pub fn distance_to_hazard_m(hazard: &[bool], geometry: &GridGeometry) -> Option<
         return None;
     }
     let side = rows.max(cols);
-    let far = ((side + 2) * (side + 2)) as f64 * 4.0;
     // Squared distances, cells². Each pass runs along contiguous rows: the column pass works
     // on the transpose (blocked copies keep both passes cache-friendly).
-    let mut grid: Vec<f64> = hazard.iter().map(|&h| if h { 0.0 } else { far }).collect();
+    // First pass, along rows, on the binary input: two sweeps give each cell's distance to
+    // the nearest hazard in its row (or the row's outside), squared.
+    let mut grid = vec![0.0f64; rows * cols];
+    for row in 0..rows {
+        let mask = &hazard[row * cols..(row + 1) * cols];
+        let out = &mut grid[row * cols..(row + 1) * cols];
+        let mut last = -1isize; // the outside, left of column 0
+        for (c, (&h, o)) in mask.iter().zip(out.iter_mut()).enumerate() {
+            if h {
+                last = c as isize;
+            }
+            *o = (c as isize - last) as f64;
+        }
+        let mut next = cols as isize; // the outside, right of the last column
+        for (c, (&h, o)) in mask.iter().zip(out.iter_mut()).enumerate().rev() {
+            if h {
+                next = c as isize;
+            }
+            let d = o.min((next - c as isize) as f64);
+            *o = d * d;
+        }
+    }
     let mut scratch = Lines::new(side);
-    rows_pass(&mut grid, rows, cols, &mut scratch);
     let mut transposed = vec![0.0f64; rows * cols];
     transpose(&grid, &mut transposed, rows, cols);
     rows_pass(&mut transposed, cols, rows, &mut scratch);
