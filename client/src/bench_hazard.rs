@@ -5,7 +5,9 @@
 //! - `hazard_1024_ms`: every hazard layer ([`pinpoint_core::hazard::compute`]) of a 1024²
 //!   DEM at 0.25 m (the rolling DEM's finest cell), default lander, one sun;
 //! - `sites_top5_ms`: the top 5 sites on those layers, egress not checked;
-//! - `egress_2048_ms`: a 500 m egress from the centre of a 2048² DEM at 0.5 m, 16 headings;
+//! - `egress_2048_ms`: a 500 m egress from the centre of a 2048² DEM at 0.5 m, 16 headings,
+//!   exact A*; `egress_check_2048_ms` the same with the site selector's weighted A* (the same
+//!   feasibility, a path within 5 % of the cheapest);
 //! - `slope_1024_ms` and, with gdal-bin, `gdaldem_ms`, `gdaldem_ratio` and the agreement;
 //! - with the peer venv, the MCP path-cost comparison.
 
@@ -106,6 +108,15 @@ pub fn run(seed: u64, runs: usize) -> Result<serde_json::Value, String> {
         plan = planner.plan((1024, 1024), &egress_request).ok();
     });
     let plan = plan.ok_or("the egress plan failed on the benchmark DEM")?;
+    // The site selector's check: weighted A* (same feasibility, path within 5 %).
+    planner
+        .set_heuristic_weight(pinpoint_core::hazard::assess::EGRESS_HEURISTIC_WEIGHT)
+        .map_err(|e| e.to_string())?;
+    let mut weighted = None;
+    let egress_check_2048_ms = median_ms(runs, || {
+        weighted = planner.plan((1024, 1024), &egress_request).ok();
+    });
+    let weighted = weighted.ok_or("the weighted egress plan failed on the benchmark DEM")?;
 
     // gdaldem on the same 1024² DEM, where installed.
     let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
@@ -139,6 +150,12 @@ pub fn run(seed: u64, runs: usize) -> Result<serde_json::Value, String> {
         "egress_feasible": plan.feasible,
         "egress_length_m": plan.length_m,
         "egress_expanded_states": plan.expanded_states,
+        "egress_check_2048_ms": egress_check_2048_ms,
+        "egress_check_heuristic_weight": pinpoint_core::hazard::assess::EGRESS_HEURISTIC_WEIGHT,
+        "egress_check_feasible": weighted.feasible,
+        "egress_check_length_m": weighted.length_m,
+        "egress_check_cost_over_exact": weighted.cost / plan.cost,
+        "egress_check_expanded_states": weighted.expanded_states,
         "targets": {"hazard_1024_ms": 50.0, "sites_top5_ms": 20.0, "egress_2048_ms": 500.0, "gdaldem_ratio": 2.0},
     });
     if let Some(map) = out.as_object_mut() {

@@ -6,6 +6,9 @@ use crate::hazard::layers::{self, HazardError, HazardInput, HazardLayers};
 use crate::hazard::sites::{self, Egress, SiteRequest, SiteSelection};
 use crate::planning::{EgressError, EgressRequest, Planner, RoverModel};
 
+/// Heuristic weight of the egress checks (see [`crate::planning::Planner::set_heuristic_weight`]).
+pub const EGRESS_HEURISTIC_WEIGHT: f64 = 1.05;
+
 /// Why a DEM cannot be assessed.
 #[derive(Debug, thiserror::Error)]
 pub enum AssessError {
@@ -65,6 +68,10 @@ pub fn select_with_egress(
     };
     // Checks the request once, up front, so that a bad one is an error and not a refusal.
     let mut planner = Planner::new(&layers.elevation_m, &layers.geometry, rover)?;
+    // The check decides feasibility, which weighted A* decides exactly as plain A* does, with
+    // a path at most EGRESS_HEURISTIC_WEIGHT times the cheapest and far fewer states on rough
+    // ground.
+    planner.set_heuristic_weight(EGRESS_HEURISTIC_WEIGHT)?;
     if !(egress_m.is_finite() && egress_m > 0.0) {
         return Err(EgressError::BadDistance(egress_m).into());
     }

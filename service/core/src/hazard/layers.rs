@@ -14,7 +14,7 @@
 //! | `clearance` | m | body clearance over the fitted plane: `clearance_m` − the highest ground under the body disc |
 //! | `hazard` | 0/1 | a hazard cell: unknown, a step or a relief above `max_step_m` |
 //! | `hazard_distance` | m | exact Euclidean distance to the nearest hazard cell or the map's edge |
-//! | `leg_tilt` | deg | resting tilt on the legs at the best allowed yaw |
+//! | `leg_tilt` | deg | resting tilt on the legs at the first allowed yaw within the limits (else the best yaw) |
 //! | `leg_strain` | 1 | largest leg strain at that yaw (> 1: over-strained) |
 //! | `leg_yaw` | deg | that yaw |
 //! | `safe` | 0/1 | the cell passes every check below |
@@ -49,8 +49,9 @@ use crate::hazard::{LanderModel, LanderModelError, distance};
 use crate::terrain::GridGeometry;
 
 /// A yaw whose worst leg margin is at most this fraction of the limits ends the layer's yaw
-/// search (see [`compute`]).
-pub const QUICK_ENOUGH: f64 = 0.5;
+/// search (see [`compute`]): 1, the first yaw within the limits. The layer is a screen (is
+/// there a yaw?); the site check evaluates every yaw exactly.
+pub const QUICK_ENOUGH: f64 = 1.0;
 
 /// Why hazard layers cannot be computed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -507,9 +508,10 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
             layers.safety[i] = (p_tilt * p_clear) as f32;
             continue;
         }
-        // Legs at their nearest cells (or bilinear, see above): an allowed yaw whose worst margin, max(tan tilt / tan max_tilt, strain), is at most
-        // QUICK_ENOUGH is taken at once; otherwise the yaw with the least worst margin. (The
-        // site check re-evaluates every yaw exactly.)
+        // Legs at their nearest cells (or bilinear, see above): an allowed yaw whose worst
+        // margin, max(tan tilt / tan max_tilt, strain), is at most QUICK_ENOUGH is taken at
+        // once; otherwise the yaw with the least worst margin. (The site check re-evaluates
+        // every yaw exactly.)
         let (row, col) = ((i / g.cols) as isize, (i % g.cols) as isize);
         let terrain = TerrainPlane {
             centre_m: f64::from(layers.fit.plane_m[i]),
@@ -519,10 +521,10 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
             ),
         };
         let mut best: Option<(f64, f64, f64, f64)> = None; // (worst, yaw, tan, strain)
-        let mut pts = [(0.0f64, 0.0f64, 0.0f64); legs::MAX_LEGS];
-        for (yaw, offsets) in stencil.yaws() {
+        let mut heights = [0.0f64; legs::MAX_LEGS];
+        for (k, (yaw, offsets)) in stencil.yaws().iter().enumerate() {
             let mut known = true;
-            for (slot, &(dr, dc, e, n)) in pts.iter_mut().zip(offsets) {
+            for (slot, &(dr, dc, e, n)) in heights.iter_mut().zip(offsets) {
                 let (rr, cc) = (row + dr, col + dc);
                 let h = if bilinear_legs {
                     layers
@@ -534,15 +536,15 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
                     f64::NAN
                 };
                 known &= h.is_finite();
-                *slot = (e, n, h);
+                *slot = h;
             }
-            let Some(used) = pts.get(..offsets.len()) else {
+            let Some(used) = heights.get(..offsets.len()) else {
                 continue;
             };
             if !known {
                 continue;
             }
-            let Some((tan, strain)) = legs::quick_rest(lander, &terrain, used) else {
+            let Some((tan, strain)) = stencil.rest(k, lander, &terrain, used) else {
                 continue;
             };
             let worst = (tan / tan_tilt).max(strain);

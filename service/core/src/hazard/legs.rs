@@ -90,6 +90,9 @@ pub type LegCell = (isize, isize, f64, f64);
 pub struct LegStencil {
     /// (yaw, per leg: (row offset, col offset, east offset m, north offset m)).
     yaws: Vec<(f64, Vec<LegCell>)>,
+    /// For four legs, per yaw: the gradients of the planes through triangles 012, 023, 123
+    /// and 130 as linear maps of the four pad heights (gx row, gy row).
+    square: Vec<[[[f64; 4]; 2]; 4]>,
 }
 
 impl LegStencil {
@@ -97,14 +100,14 @@ impl LegStencil {
     pub fn new(lander: &LanderModel, cell_m: f64) -> LegStencil {
         let period = 360.0 / lander.leg_count as f64;
         let mut seen: Vec<f64> = Vec::new();
-        let mut yaws = Vec::new();
+        let mut yaws: Vec<(f64, Vec<LegCell>)> = Vec::new();
         for &yaw in &lander.yaw_deg {
             let reduced = yaw.rem_euclid(period);
             if seen.iter().any(|s| (s - reduced).abs() < 1e-9) {
                 continue;
             }
             seen.push(reduced);
-            let legs = lander
+            let legs: Vec<LegCell> = lander
                 .leg_offsets_m(yaw.to_radians())
                 .map(|(e, n)| {
                     let (dc, dr) = ((e / cell_m).round(), (-n / cell_m).round());
@@ -113,13 +116,81 @@ impl LegStencil {
                 .collect();
             yaws.push((yaw, legs));
         }
-        LegStencil { yaws }
+        let square = if lander.leg_count == 4 {
+            yaws.iter().map(|(_, legs)| square_planes(legs)).collect()
+        } else {
+            Vec::new()
+        };
+        LegStencil { yaws, square }
+    }
+
+    /// (tan of the resting tilt, strain) at yaw `k` of [`LegStencil::yaws`] from the pads'
+    /// heights, as [`quick_rest`] computes it, without a division for four legs.
+    pub fn rest(
+        &self,
+        k: usize,
+        lander: &LanderModel,
+        terrain: &TerrainPlane,
+        heights: &[f64],
+    ) -> Option<(f64, f64)> {
+        let (_, legs) = self.yaws.get(k)?;
+        let (Some(planes), [h0, h1, h2, h3]) = (self.square.get(k), heights) else {
+            let pts: Vec<(f64, f64, f64)> = legs
+                .iter()
+                .zip(heights)
+                .map(|(&(_, _, e, n), &h)| (e, n, h))
+                .collect();
+            return quick_rest(lander, terrain, &pts);
+        };
+        let h = [*h0, *h1, *h2, *h3];
+        let grad2 = |m: &[[f64; 4]; 2]| {
+            let gx = m[0][0] * h[0] + m[0][1] * h[1] + m[0][2] * h[2] + m[0][3] * h[3];
+            let gy = m[1][0] * h[0] + m[1][1] * h[1] + m[1][2] * h[2] + m[1][3] * h[3];
+            gx * gx + gy * gy
+        };
+        // The higher diagonal carries the lander; it rocks between the two triangles on it.
+        let (a, b) = if h[0] + h[2] >= h[1] + h[3] {
+            (&planes[0], &planes[1])
+        } else {
+            (&planes[2], &planes[3])
+        };
+        let tan = grad2(a).max(grad2(b)).sqrt();
+        let mut strain = 0.0f64;
+        for (&(_, _, e, n), &hk) in legs.iter().zip(&h) {
+            let step = hk - (terrain.centre_m + terrain.gradient.0 * e + terrain.gradient.1 * n);
+            strain = strain.max(step.abs());
+        }
+        Some((tan, strain / lander.max_step_m))
     }
 
     /// The yaws, with their legs' (row, col, east m, north m) offsets.
     pub fn yaws(&self) -> &[(f64, Vec<LegCell>)] {
         &self.yaws
     }
+}
+
+/// The gradient maps of the planes through legs 012, 023, 123, 130 (see [`LegStencil`]).
+fn square_planes(legs: &[LegCell]) -> [[[f64; 4]; 2]; 4] {
+    let mut out = [[[0.0; 4]; 2]; 4];
+    for (slot, tri) in out
+        .iter_mut()
+        .zip([[0usize, 1, 2], [0, 2, 3], [1, 2, 3], [1, 3, 0]])
+    {
+        let [gx_row, gy_row] = slot;
+        for (leg, (gx_out, gy_out)) in gx_row.iter_mut().zip(gy_row.iter_mut()).enumerate() {
+            // The gradient is linear in the heights: its column for a leg is the gradient
+            // with that leg at height 1 and the others at 0.
+            let p = |i: usize| {
+                let (_, _, e, n) = legs.get(i).copied().unwrap_or((0, 0, 0.0, 0.0));
+                (e, n, if i == leg { 1.0 } else { 0.0 })
+            };
+            if let Some(((gx, gy), _)) = plane_through(p(tri[0]), p(tri[1]), p(tri[2])) {
+                *gx_out = gx;
+                *gy_out = gy;
+            }
+        }
+    }
+    out
 }
 
 /// The quick form of [`rest`] for the layer: (tan of the resting tilt, strain) on pad points

@@ -27,8 +27,10 @@
 //!    its legs, and the body must clear the resting plane (not just the fitted one) over the body
 //!    disc. The estimates are noisy, and picking the best of many favours those that are low by
 //!    chance, so with a DEM sigma s (the footprint's RMS sigma) each limit must hold with
-//!    `sigma_margin` (k, default 3) sigmas to spare: tan(tilt) + k·s·√2/(2R) ≤ tan(max_tilt)
-//!    (two pads' noise over the 2R baseline), strain + 2s/max_step ≤ 1 (a pad reads high rather
+//!    `sigma_margin` (k, default 3) sigmas to spare: tan(tilt) + (k + 1)·s·√2/(2R) ≤
+//!    tan(max_tilt) (two pads' noise over the 2R baseline, one sigma more for the bias of
+//!    choosing the lowest estimate: measured, the chosen sites' true tilt exceeds the estimate
+//!    by 0.5 degrees at the median and 1.9 at worst at 2.5 cm of noise), strain + 2s/max_step ≤ 1 (a pad reads high rather
 //!    than low: it is the highest of several noisy cells) and clearance > k·s; and no cell under
 //!    the landing footprint (R + pad radius) may have a relief or step above `max_step − s`
 //!    (a rock just over the limit reads low by about the noise). Without a sigma these margins
@@ -370,7 +372,8 @@ fn check_exactly(
         .collect();
     let sigma = f64::from(layers.footprint_sigma_m.get(i).copied().unwrap_or(0.0)).max(0.0);
     let k = request.sigma_margin.max(0.0);
-    let tilt_margin = k * sigma * std::f64::consts::SQRT_2 / (2.0 * lander.footprint_radius_m);
+    let tilt_margin =
+        (k + 1.0) * sigma * std::f64::consts::SQRT_2 / (2.0 * lander.footprint_radius_m);
     // A pad's height errs by about the DEM's sigma (it reads high rather than low: it is the
     // highest of several noisy cells), so two sigmas cover the strain.
     let strain_margin = 2.0 * sigma / lander.max_step_m;

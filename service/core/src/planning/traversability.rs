@@ -3,7 +3,7 @@
 //!
 //! This file holds the reference evaluation: every wheel position is computed from the
 //! geometry and sampled on its own. The planner ([`super::egress`]) evaluates the same model
-//! from precomputed stencils ([`super::stencil`]); the brute force and the path checker use
+//! from precomputed stencils (`stencil.rs`); the brute force and the path checker use
 //! this one, so they check the planner independently.
 
 use super::lattice::{Lattice, Move, heading_rad};
