@@ -105,7 +105,9 @@ pub struct HazardConfig {
     /// The rover must be able to drive this far (straight line) from a site on the map, m;
     /// 0 skips the egress check.
     pub egress_m: f64,
-    /// The sun, for shadows and the panel yaw (both or neither).
+    /// The sun for shadows and the panel yaw, as in `[state]`: azimuth in degrees from map
+    /// east toward north, elevation above the horizon (both or neither). Neither: the
+    /// `[state]` sun.
     pub sun_azimuth_deg: Option<f64>,
     pub sun_elevation_deg: Option<f64>,
     pub lander: pinpoint_core::hazard::LanderModel,
@@ -127,17 +129,22 @@ impl Default for HazardConfig {
 }
 
 impl HazardConfig {
-    /// The configured sun, if any.
-    pub fn sun(&self) -> Option<pinpoint_core::hazard::illumination::SunDirection> {
-        match (self.sun_azimuth_deg, self.sun_elevation_deg) {
-            (Some(azimuth_deg), Some(elevation_deg)) => {
-                Some(pinpoint_core::hazard::illumination::SunDirection {
-                    azimuth_deg,
-                    elevation_deg,
-                })
-            }
-            _ => None,
-        }
+    /// The sun the hazard layers use: `[hazard]`'s, else `[state]`'s; as a
+    /// [`SunDirection`](pinpoint_core::hazard::illumination::SunDirection) (azimuth clockwise
+    /// from north). None when neither is above the horizon.
+    pub fn sun(
+        &self,
+        state: &StateConfig,
+    ) -> Option<pinpoint_core::hazard::illumination::SunDirection> {
+        let (az_from_east, elevation_deg) = match (self.sun_azimuth_deg, self.sun_elevation_deg) {
+            (Some(a), Some(e)) => (a, e),
+            _ => (state.sun_azimuth_deg, state.sun_elevation_deg),
+        };
+        let sun = pinpoint_core::hazard::illumination::SunDirection {
+            azimuth_deg: (90.0 - az_from_east).rem_euclid(360.0),
+            elevation_deg,
+        };
+        sun.validate().is_ok().then_some(sun)
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
@@ -157,9 +164,16 @@ impl HazardConfig {
                 self.egress_m
             ));
         }
-        match (self.sun_azimuth_deg, self.sun_elevation_deg, self.sun()) {
-            (None, None, _) => Ok(()),
-            (_, _, Some(sun)) => sun.validate().or_else(|e| bad(format!("hazard: {e}"))),
+        match (self.sun_azimuth_deg, self.sun_elevation_deg) {
+            (None, None) => Ok(()),
+            (Some(azimuth_deg), Some(elevation_deg)) => {
+                pinpoint_core::hazard::illumination::SunDirection {
+                    azimuth_deg,
+                    elevation_deg,
+                }
+                .validate()
+                .or_else(|e| bad(format!("hazard: {e}")))
+            }
             _ => bad("hazard.sun_azimuth_deg and hazard.sun_elevation_deg go together: set both or neither".into()),
         }
     }
@@ -548,6 +562,41 @@ mod tests {
         let text = include_str!("../../../deploy/config/pinpoint.toml");
         let parsed = Config::from_toml(text).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(parsed, Config::default());
+    }
+
+    #[test]
+    fn the_hazard_table_is_checked_and_takes_the_state_sun() {
+        let c = Config::default();
+        // [state]'s sun: 120 degrees from east toward north is 330 clockwise from north.
+        let sun = c.hazard.sun(&c.state).unwrap_or_else(|| panic!("no sun"));
+        assert!((sun.azimuth_deg - 330.0).abs() < 1e-9 && sun.elevation_deg == 8.0);
+        let own = Config::from_toml("[hazard]\nsun_azimuth_deg = 0.0\nsun_elevation_deg = 30.0\n")
+            .unwrap_or_else(|e| panic!("{e}"));
+        let sun = own
+            .hazard
+            .sun(&own.state)
+            .unwrap_or_else(|| panic!("no sun"));
+        assert!(
+            (sun.azimuth_deg - 90.0).abs() < 1e-9,
+            "east is 90 clockwise from north"
+        );
+        for (text, needle) in [
+            ("[hazard]\nsun_azimuth_deg = 10.0\n", "go together"),
+            (
+                "[hazard]\nsun_azimuth_deg = 10.0\nsun_elevation_deg = -3.0\n",
+                "elevation",
+            ),
+            ("[hazard]\negress_m = -1.0\n", "hazard.egress_m"),
+            ("[hazard]\ntop_k = 0\n", "hazard.top_k"),
+            ("[hazard.lander]\nleg_count = 2\n", "leg_count"),
+            ("[hazard.rover]\nmax_pitch_deg = 95.0\n", "max_pitch_deg"),
+            ("[hazard.lander]\nlegs = 4\n", "legs"),
+        ] {
+            let e = Config::from_toml(text)
+                .err()
+                .unwrap_or_else(|| panic!("accepted {text:?}"));
+            assert!(e.to_string().contains(needle), "{text:?}: {e}");
+        }
     }
 
     #[test]

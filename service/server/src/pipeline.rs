@@ -79,7 +79,7 @@ impl Stages {
                 rover: config.hazard.rover.clone(),
                 top_k: config.hazard.top_k,
                 egress_m: config.hazard.egress_m,
-                sun: config.hazard.sun(),
+                sun: config.hazard.sun(&config.state),
             }),
             hazard: Err(Unavailable::new(if config.hazard.enabled {
                 "no DEM has been fused yet"
