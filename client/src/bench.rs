@@ -8,7 +8,7 @@ use pinpoint_sim::sensors::CameraConfig;
 use pinpoint_sim::{DemoConfig, DemoSim, Scene, Terrain, TerrainParams, truth};
 
 /// Median wall time of `runs` calls of `f`, ms.
-fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
+pub(crate) fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
     let mut times: Vec<f64> = (0..runs.max(1))
         .map(|_| {
             let t0 = Instant::now();

@@ -11,8 +11,6 @@
 //! - `slope_1024_ms` and, with gdal-bin, `gdaldem_ms`, `gdaldem_ratio` and the agreement;
 //! - with the peer venv, the MCP path-cost comparison.
 
-use std::time::Instant;
-
 use pinpoint_core::hazard::illumination::SunDirection;
 use pinpoint_core::hazard::{HazardInput, LanderModel, SiteRequest};
 use pinpoint_core::planning::{EgressRequest, Planner, RoverModel};
@@ -20,18 +18,7 @@ use pinpoint_core::terrain::GridGeometry;
 use pinpoint_sim::{Terrain, TerrainParams, truth};
 use serde_json::json;
 
-/// Median wall time of `runs` calls of `f`, ms.
-fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
-    let mut times: Vec<f64> = (0..runs.max(1))
-        .map(|_| {
-            let t0 = Instant::now();
-            f();
-            t0.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    times.sort_by(f64::total_cmp);
-    times.get(times.len() / 2).copied().unwrap_or(f64::NAN)
-}
+use crate::bench::median_ms;
 
 /// A simulated landing-site DEM (`TerrainParams::landing_site`, rocks included) of `side`²
 /// cells of `cell_m`, centred on the map origin.

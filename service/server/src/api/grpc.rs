@@ -97,17 +97,7 @@ impl Perception for PerceptionService {
         let top_k = request.into_inner().top_k.max(1) as usize;
         let s = self.state.snapshot();
         let h = super::sites(&s).map_err(Status::unavailable)?;
-        Ok(Response::new(v1::LandingSites {
-            sites: h
-                .assessment
-                .selection
-                .sites
-                .iter()
-                .take(top_k)
-                .map(outputs::landing_site)
-                .collect(),
-            t_ns: h.t_ns,
-        }))
+        Ok(Response::new(super::landing_sites_wire(&h, top_k)))
     }
 
     async fn get_egress_path(
@@ -172,17 +162,7 @@ impl Perception for PerceptionService {
                     super::sites(&s).ok().filter(|h| Some(h.t_ns) != last)
                 };
                 if let Some(h) = answer {
-                    let msg = v1::LandingSites {
-                        sites: h
-                            .assessment
-                            .selection
-                            .sites
-                            .iter()
-                            .take(top_k)
-                            .map(outputs::landing_site)
-                            .collect(),
-                        t_ns: h.t_ns,
-                    };
+                    let msg = super::landing_sites_wire(&h, top_k);
                     return Some((Ok(msg), (rx, Some(h.t_ns))));
                 }
                 rx.changed().await.ok()?;

@@ -96,20 +96,10 @@ async fn get_site(State(s): State<ApiState>, Query(q): Query<HashMap<String, Str
     };
     let snap = s.snapshot();
     match super::sites(&snap) {
-        Ok(h) => {
-            let wire = pinpoint_proto::v1::LandingSites {
-                sites: h
-                    .assessment
-                    .selection
-                    .sites
-                    .iter()
-                    .take(top_k)
-                    .map(outputs::landing_site)
-                    .collect(),
-                t_ns: h.t_ns,
-            };
-            proto_json("pinpoint.v1.LandingSites", &wire)
-        }
+        Ok(h) => proto_json(
+            "pinpoint.v1.LandingSites",
+            &super::landing_sites_wire(&h, top_k),
+        ),
         Err(reason) => error(StatusCode::SERVICE_UNAVAILABLE, "unavailable", reason),
     }
 }

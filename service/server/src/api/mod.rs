@@ -92,6 +92,21 @@ pub fn hazard_layers(s: &Snapshot, names: &[String]) -> Result<LayerAnswer, Laye
     Ok(LayerAnswer::Hazard(hazard, out))
 }
 
+/// The best `top_k` sites of an assessment, on the wire.
+pub fn landing_sites_wire(h: &HazardSnapshot, top_k: usize) -> pinpoint_proto::v1::LandingSites {
+    pinpoint_proto::v1::LandingSites {
+        sites: h
+            .assessment
+            .selection
+            .sites
+            .iter()
+            .take(top_k)
+            .map(pinpoint_proto::convert::outputs::landing_site)
+            .collect(),
+        t_ns: h.t_ns,
+    }
+}
+
 /// The newest assessment when it has at least one site; otherwise why there is none.
 pub fn sites(s: &Snapshot) -> Result<Arc<HazardSnapshot>, String> {
     let h = s.hazard.as_ref().map_err(|u| u.reason.clone())?;
