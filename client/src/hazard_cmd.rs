@@ -12,12 +12,9 @@ use pinpoint_core::terrain::GridGeometry;
 use pinpoint_sim::io;
 use serde_json::json;
 
-/// The DEM and the models, as both commands take them.
+/// The band, sigma, lander and sun options both commands take.
 #[derive(Debug, Clone, clap::Args)]
-pub struct DemArgs {
-    /// The DEM: a GeoTIFF with elevation in metres (its nodata cells are unknown, so unsafe).
-    #[arg(long)]
-    pub dem: PathBuf,
+pub struct MapArgs {
     /// The band holding elevation, counting from 0.
     #[arg(long, default_value_t = 0)]
     pub band: usize,
@@ -37,8 +34,11 @@ pub struct DemArgs {
 /// `pinpoint hazard` arguments.
 #[derive(Debug, Clone, clap::Args)]
 pub struct HazardArgs {
+    /// The DEM: a GeoTIFF with elevation in metres (its nodata cells are unknown, so unsafe).
+    #[arg(long)]
+    pub dem: PathBuf,
     #[command(flatten)]
-    pub input: DemArgs,
+    pub map: MapArgs,
     /// The layers to write: a float32 GeoTIFF on the DEM's grid, one named band per layer.
     #[arg(long)]
     pub out: PathBuf,
@@ -51,19 +51,8 @@ pub struct SiteArgs {
     /// The DEM: a GeoTIFF with elevation in metres. Without it, the sites come from the server.
     #[arg(long)]
     pub dem: Option<PathBuf>,
-    /// The band holding elevation, counting from 0.
-    #[arg(long, default_value_t = 0)]
-    pub band: usize,
-    /// A band of the same file holding the DEM's 1-sigma, m (for the safety probability).
-    #[arg(long)]
-    pub sigma_band: Option<usize>,
-    /// The lander model (TOML). Default: the built-in lander.
-    #[arg(long)]
-    pub lander: Option<PathBuf>,
-    /// Sun positions, "AZIMUTH,ELEVATION" in degrees (azimuth clockwise from north); repeat
-    /// for a sun track. The yaw then maximises the panel's power.
-    #[arg(long = "sun", value_name = "AZ,EL")]
-    pub suns: Vec<String>,
+    #[command(flatten)]
+    pub map: MapArgs,
     /// The rover model (TOML). Default: the built-in rover.
     #[arg(long)]
     pub rover: Option<PathBuf>,
@@ -74,18 +63,6 @@ pub struct SiteArgs {
     /// egress check.
     #[arg(long, default_value_t = 500.0)]
     pub egress_m: f64,
-}
-
-impl SiteArgs {
-    fn dem_args(&self, dem: &Path) -> DemArgs {
-        DemArgs {
-            dem: dem.to_path_buf(),
-            band: self.band,
-            sigma_band: self.sigma_band,
-            lander: self.lander.clone(),
-            suns: self.suns.clone(),
-        }
-    }
 }
 
 /// Parses "A,B" into two finite numbers; the error names `flag`.
@@ -125,14 +102,14 @@ struct Dem {
     sigma_m: Option<Vec<f32>>,
 }
 
-fn read_dem(args: &DemArgs) -> Result<(Dem, f64), String> {
+fn read_dem(path: &Path, args: &MapArgs) -> Result<(Dem, f64), String> {
     let t = Instant::now();
-    let raster = io::read_geotiff(&args.dem).map_err(|e| format!("--dem: {e}"))?;
+    let raster = io::read_geotiff(path).map_err(|e| format!("--dem: {e}"))?;
     let bands = raster.bands.len();
     let band = |flag: &str, b: usize| -> Result<Vec<f32>, String> {
         raster.band(b).map(<[f32]>::to_vec).ok_or(format!(
             "{flag} {b}: {} has {bands} band(s); bands count from 0",
-            args.dem.display()
+            path.display()
         ))
     };
     let elevation_m = band("--band", args.band)?;
@@ -150,7 +127,7 @@ fn read_dem(args: &DemArgs) -> Result<(Dem, f64), String> {
     ))
 }
 
-fn suns(args: &DemArgs) -> Result<Vec<SunDirection>, String> {
+fn suns(args: &MapArgs) -> Result<Vec<SunDirection>, String> {
     args.suns
         .iter()
         .map(|s| {
@@ -167,10 +144,10 @@ fn suns(args: &DemArgs) -> Result<Vec<SunDirection>, String> {
 
 /// Runs `pinpoint hazard`; returns the JSON summary. Errors are about the input (exit 2).
 pub fn run_hazard(args: &HazardArgs) -> Result<serde_json::Value, String> {
-    let lander: LanderModel = read_model("--lander", args.input.lander.as_deref())?;
+    let lander: LanderModel = read_model("--lander", args.map.lander.as_deref())?;
     lander.validate().map_err(|e| format!("--lander: {e}"))?;
-    let suns = suns(&args.input)?;
-    let (dem, read_ms) = read_dem(&args.input)?;
+    let suns = suns(&args.map)?;
+    let (dem, read_ms) = read_dem(&args.dem, &args.map)?;
     let t = Instant::now();
     let layers = pinpoint_core::hazard::compute(
         &HazardInput {
@@ -181,7 +158,7 @@ pub fn run_hazard(args: &HazardArgs) -> Result<serde_json::Value, String> {
         },
         &lander,
     )
-    .map_err(|e| format!("--dem {}: {e}", args.input.dem.display()))?;
+    .map_err(|e| format!("--dem {}: {e}", args.dem.display()))?;
     let ms = t.elapsed().as_secs_f64() * 1e3;
     let mut names = Vec::new();
     let mut bands = Vec::new();
@@ -196,8 +173,8 @@ pub fn run_hazard(args: &HazardArgs) -> Result<serde_json::Value, String> {
         .map_err(|e| format!("--out: {e}"))?;
     let c = layers.counts;
     Ok(json!({
-        "dem": args.input.dem.display().to_string(),
-        "band": args.input.band,
+        "dem": args.dem.display().to_string(),
+        "band": args.map.band,
         "rows": dem.geometry.rows,
         "cols": dem.geometry.cols,
         "cell_size_m": dem.geometry.cell_size_m,
@@ -218,8 +195,7 @@ pub fn run_site(
     args: &SiteArgs,
     top_k: usize,
 ) -> Result<serde_json::Value, String> {
-    let input = args.dem_args(dem_path);
-    let lander: LanderModel = read_model("--lander", input.lander.as_deref())?;
+    let lander: LanderModel = read_model("--lander", args.map.lander.as_deref())?;
     lander.validate().map_err(|e| format!("--lander: {e}"))?;
     let rover: RoverModel = read_model("--rover", args.rover.as_deref())?;
     rover.validate().map_err(|e| format!("--rover: {e}"))?;
@@ -237,8 +213,8 @@ pub fn run_site(
         .as_deref()
         .map(|t| parse_pair("--target", t))
         .transpose()?;
-    let suns = suns(&input)?;
-    let (dem, _) = read_dem(&input)?;
+    let suns = suns(&args.map)?;
+    let (dem, _) = read_dem(dem_path, &args.map)?;
     let t = Instant::now();
     let request = SiteRequest {
         top_k,
@@ -259,7 +235,7 @@ pub fn run_site(
         args.egress_m,
         None,
     )
-    .map_err(|e| format!("--dem {}: {e}", input.dem.display()))?;
+    .map_err(|e| format!("--dem {}: {e}", dem_path.display()))?;
     let ms = t.elapsed().as_secs_f64() * 1e3;
     let sel = &assessment.selection;
     let sites: Vec<serde_json::Value> = sel
@@ -285,7 +261,7 @@ pub fn run_site(
         })
         .collect();
     let mut out = json!({
-        "dem": input.dem.display().to_string(),
+        "dem": dem_path.display().to_string(),
         "lander": {
             "footprint_radius_m": lander.footprint_radius_m,
             "max_tilt_deg": lander.max_tilt_deg,

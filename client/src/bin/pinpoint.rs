@@ -936,12 +936,14 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             }
         }
         Command::Site {
-            offline,
+            offline:
+                ref offline @ pinpoint_client::hazard_cmd::SiteArgs {
+                    dem: Some(ref dem), ..
+                },
             top_k,
-            server: _,
-        } if offline.dem.is_some() => {
-            let dem = offline.dem.clone().unwrap_or_default();
-            let answer = pinpoint_client::hazard_cmd::run_site(&dem, &offline, top_k as usize)
+            ..
+        } => {
+            let answer = pinpoint_client::hazard_cmd::run_site(dem, offline, top_k as usize)
                 .map_err(|e| fail(2, e))?;
             println!("{answer}");
         }

@@ -77,30 +77,7 @@ pub fn select_with_egress(
     }
     let mut checks = 0usize;
     let mut failure: Option<EgressError> = None;
-    let g = layers.geometry;
     let mut check = |row: usize, col: usize| -> Egress {
-        // No search when no cell of the map is far enough (a window smaller than the egress).
-        let (x, y) = g.cell_centre(row, col);
-        let (east, north) = (g.origin_east_m, g.origin_north_m);
-        let (far_e, far_s) = (
-            east + g.cols as f64 * g.cell_size_m,
-            north - g.rows as f64 * g.cell_size_m,
-        );
-        let farthest = (x - east)
-            .abs()
-            .max((far_e - x).abs())
-            .hypot((y - north).abs().max((y - far_s).abs()));
-        if farthest < egress_m {
-            return Egress {
-                feasible: false,
-                length_m: 0.0,
-                reach_m: 0.0,
-                waypoints_m: Vec::new(),
-                reason: Some(format!(
-                    "no point of the map lies {egress_m} m from the site (the farthest corner is {farthest:.1} m away)"
-                )),
-            };
-        }
         checks += 1;
         match planner.plan((row, col), &egress_request) {
             Ok(plan) => Egress {

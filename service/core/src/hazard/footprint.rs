@@ -69,7 +69,7 @@ impl Disc {
     }
 
     /// Σ dx² over the disc (= Σ dy²), cells².
-    fn sum_dx2(&self) -> f64 {
+    pub fn sum_dx2(&self) -> f64 {
         self.chords
             .iter()
             .map(|&(_, w)| {

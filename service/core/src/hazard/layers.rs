@@ -477,7 +477,7 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
     // Legs within two cells of the centre are sampled bilinearly (the nearest cell would put
     // several on one cell); farther ones at their nearest cell.
     let bilinear_legs = lander.footprint_radius_m < 2.0 * cell;
-    let sxx_m = (disc_sum_dx2(&disc) * cell * cell).max(f64::MIN_POSITIVE);
+    let sxx_m = (disc.sum_dx2() * cell * cell).max(f64::MIN_POSITIVE);
     for i in 0..n {
         let tilt = layers.fit.tilt_deg[i];
         if !tilt.is_finite() {
@@ -577,16 +577,6 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
         }
     }
     Ok(layers)
-}
-
-fn disc_sum_dx2(disc: &footprint::Disc) -> f64 {
-    disc.chords()
-        .iter()
-        .map(|&(_, w)| {
-            let w = w as f64;
-            w * (w + 1.0) * (2.0 * w + 1.0) / 3.0
-        })
-        .sum()
 }
 
 #[cfg(test)]

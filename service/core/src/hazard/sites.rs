@@ -507,6 +507,24 @@ mod tests {
     use crate::hazard::layers::{HazardInput, compute};
     use crate::terrain::GridGeometry;
 
+    fn layers_of(
+        z: &[f32],
+        g: &GridGeometry,
+        lander: &LanderModel,
+        suns: &[SunDirection],
+    ) -> HazardLayers {
+        compute(
+            &HazardInput {
+                elevation_m: z,
+                geometry: g,
+                sigma_m: None,
+                suns,
+            },
+            lander,
+        )
+        .unwrap()
+    }
+
     fn world(g: &GridGeometry) -> Vec<f32> {
         // A gentle plane with a steep mound in the west half.
         (0..g.len())
@@ -523,16 +541,7 @@ mod tests {
         let g = GridGeometry::new(0.0, 0.0, 0.25, 80, 120).unwrap();
         let z = world(&g);
         let lander = LanderModel::default();
-        let layers = compute(
-            &HazardInput {
-                elevation_m: &z,
-                geometry: &g,
-                sigma_m: None,
-                suns: &[],
-            },
-            &lander,
-        )
-        .unwrap();
+        let layers = layers_of(&z, &g, &lander, &[]);
         let sel = select(&layers, &lander, &SiteRequest::default(), None);
         assert_eq!(sel.sites.len(), 5, "{sel:?}");
         for s in &sel.sites {
@@ -562,16 +571,7 @@ mod tests {
             azimuth_deg: 0.0, // due north: yaw 90 (body +x north) faces it
             elevation_deg: 10.0,
         };
-        let layers = compute(
-            &HazardInput {
-                elevation_m: &z,
-                geometry: &g,
-                sigma_m: None,
-                suns: &[sun],
-            },
-            &lander,
-        )
-        .unwrap();
+        let layers = layers_of(&z, &g, &lander, &[sun]);
         let request = SiteRequest {
             top_k: 1,
             suns: vec![sun],
@@ -604,16 +604,7 @@ mod tests {
         let g = GridGeometry::new(0.0, 0.0, 0.25, 40, 40).unwrap();
         let z: Vec<f32> = (0..g.len()).map(|i| ((i % 40) as f32) * 0.1).collect(); // 22 deg
         let lander = LanderModel::default();
-        let layers = compute(
-            &HazardInput {
-                elevation_m: &z,
-                geometry: &g,
-                sigma_m: None,
-                suns: &[],
-            },
-            &lander,
-        )
-        .unwrap();
+        let layers = layers_of(&z, &g, &lander, &[]);
         let sel = select(&layers, &lander, &SiteRequest::default(), None);
         assert!(sel.sites.is_empty());
         assert!(
