@@ -9,6 +9,7 @@
 //! - [`terrain`]: map grids and elevation maps.
 //! - [`hazard`]: hazard layers, safety and landing sites from a DEM.
 //! - [`planning`]: rover traversability and egress paths.
+//! - [`vision`]: optical flow, surface velocity and time to contact from the camera.
 
 pub mod frame;
 pub mod hazard;
@@ -16,6 +17,7 @@ pub mod planning;
 pub mod sensor;
 pub mod state;
 pub mod terrain;
+pub mod vision;
 
 /// Speed of light in vacuum, m/s.
 pub const SPEED_OF_LIGHT_M_S: f64 = 299_792_458.0;

@@ -20,6 +20,7 @@ pub mod bucket_grid;
 pub mod crater;
 pub mod demo_sim;
 pub mod descent;
+pub mod flow_pair;
 pub mod fractal;
 pub mod heightfield;
 pub mod io;
