@@ -521,7 +521,7 @@ fn scipy_script() -> std::path::PathBuf {
 
 /// The Python that runs the SciPy peer: `python`, else `$PINPOINT_PYTHON`, else the
 /// repository's `.venv-peer` (scripts/peer-venv.sh) when it exists.
-fn peer_python(python: Option<&Path>) -> Option<std::path::PathBuf> {
+pub(crate) fn peer_python(python: Option<&Path>) -> Option<std::path::PathBuf> {
     if let Some(p) = python {
         return Some(p.to_path_buf());
     }

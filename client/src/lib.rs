@@ -10,9 +10,11 @@
 //! The `pinpoint` CLI (src/bin/pinpoint.rs) is built on these.
 
 pub mod bench;
+pub mod bench_flow;
 pub mod bench_hazard;
 pub mod bench_state;
 mod error;
+pub mod flow_cmd;
 pub mod fuse;
 pub mod fusion_eval;
 mod grpc;
@@ -21,6 +23,7 @@ pub mod mcap_log;
 pub mod paper_tables;
 pub mod plan_cmd;
 pub mod render;
+pub mod render_flow;
 mod shm_publisher;
 mod shm_state;
 pub mod simulate;

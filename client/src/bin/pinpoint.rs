@@ -91,6 +91,26 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Pyramidal Lucas-Kanade on a 1024^2 simulated descent pair, one thread: one pyramid,
+    /// 1000 tracks (21x21 window, 4 levels, 30 iterations), a new frame, a whole pair, and the
+    /// tracks' end-point error against the exact truth; with a Python with OpenCV, its
+    /// calcOpticalFlowPyrLK on the same points (opencv_ms, speed_ratio). Prints JSON. Build
+    /// with --release for real figures.
+    Flow {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Timed runs of each figure (the median is reported).
+        #[arg(long, default_value_t = 11, value_parser = clap::value_parser!(u32).range(1..=1000))]
+        runs: u32,
+        /// Python with OpenCV (cv2) for the peer (scripts/compare_flow_opencv.py); default:
+        /// $PINPOINT_PYTHON, else the repository's .venv-peer (scripts/peer-venv.sh). Without
+        /// one, the opencv_* figures are null and "peer" says why.
+        #[arg(long)]
+        python: Option<PathBuf>,
+        /// Print JSON (the only format; accepted for symmetry with the other commands).
+        #[arg(long)]
+        json: bool,
+    },
     /// The seed paper's Appendix D1 (image weight against LIDAR weight: error and runtime of
     /// one iteration, and of 200 and the exact solve) and D2 (descent by zoom-in: readings,
     /// error and runtime by height). Prints JSON; --write puts Markdown tables into a file
@@ -127,6 +147,10 @@ enum BenchCommand {
 
 #[derive(Debug, Subcommand)]
 enum EvalCommand {
+    /// Track a grid (or corners) of frame0 into frame1 by pyramidal Lucas-Kanade and score the
+    /// tracks against a Middlebury .flo ground truth (unknown pixels left out). Prints JSON:
+    /// epe_mean_px, epe_median_px, tracked_fraction, ms, ...
+    Flow(pinpoint_client::flow_cmd::EvalFlowArgs),
     /// Sample a truth DEM sparsely (--fraction of its valid cells, Gaussian noise --noise-m),
     /// fuse the readings with the image, and score the map on every valid cell. Prints one JSON
     /// object (method, rows, cols, readings, rmse_init_m, rmse_m, mae_m, rel_err, solve_ms,
@@ -243,6 +267,10 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Render a simulated descent-camera frame pair with its exact ground-truth optical flow
+    /// into a folder: frame0.png, frame1.png, flow.flo (Middlebury, OpenCV convention, unknown
+    /// = 1e10) and truth.json (camera velocity, heights, time to contact, intrinsics, poses).
+    RenderFlow(pinpoint_client::render_flow::RenderFlowArgs),
     /// Measure speed; print JSON figures.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -273,6 +301,9 @@ enum Command {
         #[command(flatten)]
         weights: FusionWeights,
     },
+    /// Optical flow between two grey PNG frames by iterative pyramidal Lucas-Kanade: tracks a
+    /// grid (--grid) or Shi-Tomasi corners (--features) and writes x,y,u,v,status CSV.
+    Flow(pinpoint_client::flow_cmd::FlowArgs),
     /// Horn 3x3 slope of a DEM GeoTIFF band, as `gdaldem slope` computes it (degrees; NaN
     /// where unknown and on the border), written as a float32 GeoTIFF on the same grid.
     Slope(pinpoint_client::slope_cmd::SlopeArgs),
@@ -784,6 +815,23 @@ async fn run(cli: Cli) -> Result<(), Failure> {
                 println!("{line}");
             }
         }
+        Command::RenderFlow(args) => {
+            let written = pinpoint_client::render_flow::run(&args)
+                .map_err(|e| fail(e.exit_code(), e.to_string()))?;
+            for line in written {
+                println!("{line}");
+            }
+        }
+        Command::Bench(BenchCommand::Flow {
+            seed,
+            runs,
+            python,
+            json: _,
+        }) => {
+            let figures = pinpoint_client::bench_flow::run(seed, runs as usize, python.as_deref())
+                .map_err(|e| fail(1, e.to_string()))?;
+            println!("{figures}");
+        }
         Command::Bench(BenchCommand::State {
             seed,
             runs,
@@ -869,6 +917,16 @@ async fn run(cli: Cli) -> Result<(), Failure> {
         Command::Hazard(args) => {
             let summary = pinpoint_client::hazard_cmd::run_hazard(&args).map_err(|e| fail(2, e))?;
             println!("{summary}");
+        }
+        Command::Flow(args) => {
+            let summary =
+                pinpoint_client::flow_cmd::run_flow(&args).map_err(|e| fail(2, e.to_string()))?;
+            println!("{summary}");
+        }
+        Command::Eval(EvalCommand::Flow(args)) => {
+            let figures = pinpoint_client::flow_cmd::run_eval_flow(&args)
+                .map_err(|e| fail(2, e.to_string()))?;
+            println!("{figures}");
         }
         Command::Slope(args) => {
             pinpoint_client::slope_cmd::run(&args).map_err(|e| fail(2, e.to_string()))?;

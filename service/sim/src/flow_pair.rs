@@ -77,6 +77,8 @@ pub const CAMERA_LEVER_ARM_BODY_M: [f64; 3] = [0.2, 0.0, -0.5];
 /// A terrain point counts as hidden from camera 1 when camera 1's ray toward it meets the
 /// terrain more than this before it, m.
 pub const OCCLUSION_MARGIN_M: f64 = 0.01;
+/// Rays per pixel along each axis when rendering the frames (their mean is the pixel).
+pub const PIXEL_SAMPLES_PER_AXIS: usize = 3;
 /// Largest image side accepted, pixels.
 pub const MAX_IMAGE_SIDE: usize = 4096;
 /// Camera noise stream (the terrain uses other streams of the same seed).
@@ -357,17 +359,32 @@ pub fn flow_pair(spec: &FlowPairSpec) -> Result<FlowPair, FlowPairError> {
         });
     }
 
-    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
-    rng.set_stream(NOISE_STREAM);
-    let frame0 = camera.measure(&scene, &truth0, &mut rng);
-    let frame1 = camera.measure(&scene, &truth1, &mut rng);
-
     let threads = std::thread::available_parallelism()
         .map_or(1, usize::from)
         .clamp(1, 16);
+    let raster = truth_raster(&scene.terrain, &camera, &[pose0, pose1], threads);
+    // Both frames on the one raster the truth is cast on, so that they see the same surface,
+    // each pixel integrating its area.
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+    rng.set_stream(NOISE_STREAM);
+    let frame0 = camera.measure_with(
+        &scene,
+        &truth0,
+        raster.as_ref(),
+        PIXEL_SAMPLES_PER_AXIS,
+        &mut rng,
+    );
+    let frame1 = camera.measure_with(
+        &scene,
+        &truth1,
+        raster.as_ref(),
+        PIXEL_SAMPLES_PER_AXIS,
+        &mut rng,
+    );
+
     let truth = FlowTruth {
         terrain: &scene.terrain,
-        raster: truth_raster(&scene.terrain, &camera, &[pose0, pose1], threads),
+        raster,
         k: camera.intrinsics(),
         width: camera.width,
         height: camera.height,

@@ -142,22 +142,46 @@ impl CameraConfig {
         Some(self.shade(scene, None, &hit, &normal, albedo, origin))
     }
 
-    /// Renders rows `rows` into `out` (one entry per pixel of those rows).
+    /// Renders rows `rows` into `out` (one entry per pixel of those rows), each pixel the mean
+    /// of `samples_per_axis`² rays spread evenly over it (1: the ray through its centre). A
+    /// pixel is sky when any of its rays is.
     fn render_rows(
         &self,
         scene: &Scene,
         raster: Option<&Heightfield>,
         pose: &Isometry3<f64>,
         rows: std::ops::Range<usize>,
+        samples_per_axis: usize,
         out: &mut [Option<f64>],
     ) {
         let origin = Point3::from(pose.translation.vector);
         let rotation = pose.rotation.to_rotation_matrix();
         let k = self.intrinsics();
+        let n = samples_per_axis.max(1);
+        let offsets: Vec<(f64, f64)> = (0..n * n)
+            .map(|i| {
+                let step = 1.0 / n as f64;
+                (
+                    (i % n) as f64 * step + 0.5 * step,
+                    (i / n) as f64 * step + 0.5 * step,
+                )
+            })
+            .collect();
         let pixels = rows.flat_map(|row| (0..self.width).map(move |col| (row, col)));
         for ((row, col), slot) in pixels.zip(out.iter_mut()) {
-            let direction = UnitVector3::new_normalize(rotation * ray_through(&k, row, col));
-            *slot = self.trace(scene, raster, &origin, &direction);
+            let mut sum = Some(0.0);
+            for &(du, dv) in &offsets {
+                let ray = Vector3::new(
+                    (col as f64 + du - k.cx) / k.fx,
+                    (row as f64 + dv - k.cy) / k.fy,
+                    1.0,
+                );
+                let direction = UnitVector3::new_normalize(rotation * ray);
+                sum = sum
+                    .zip(self.trace(scene, raster, &origin, &direction))
+                    .map(|(a, b)| a + b);
+            }
+            *slot = sum.map(|s| s / offsets.len() as f64);
         }
     }
 
@@ -217,11 +241,49 @@ impl CameraConfig {
 
     /// [`CameraConfig::render`] on `threads` threads (the result does not depend on it).
     pub fn render_on(&self, scene: &Scene, truth: &TruthState, threads: usize) -> Vec<Option<f64>> {
-        // map <- camera.
-        let pose =
-            Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * self.extrinsics;
+        let pose = self.pose_map(truth);
         let threads = threads.clamp(1, 16);
         let raster = self.footprint_raster(&scene.terrain, &pose, threads);
+        self.render_rays(scene, &pose, raster.as_ref(), 1, threads)
+    }
+
+    /// map <- camera at `truth`.
+    fn pose_map(&self, truth: &TruthState) -> Isometry3<f64> {
+        Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * self.extrinsics
+    }
+
+    /// Renders on a given terrain raster (which must cover the view; None: the analytic
+    /// terrain) with `samples_per_axis`² rays per pixel, averaged as a real pixel integrates
+    /// the light over its area. Frames that must agree to a fraction of a pixel, such as the
+    /// two of an optical-flow pair, are rendered on one raster: each frame's own raster would
+    /// sample the terrain's texture at different points.
+    pub fn render_with(
+        &self,
+        scene: &Scene,
+        truth: &TruthState,
+        raster: Option<&Heightfield>,
+        samples_per_axis: usize,
+    ) -> Vec<Option<f64>> {
+        let threads = std::thread::available_parallelism()
+            .map_or(1, usize::from)
+            .clamp(1, 16);
+        self.render_rays(
+            scene,
+            &self.pose_map(truth),
+            raster,
+            samples_per_axis,
+            threads,
+        )
+    }
+
+    fn render_rays(
+        &self,
+        scene: &Scene,
+        pose: &Isometry3<f64>,
+        raster: Option<&Heightfield>,
+        samples_per_axis: usize,
+        threads: usize,
+    ) -> Vec<Option<f64>> {
         let mut out = vec![None; self.width * self.height];
         let rows_per_chunk = self.height.div_ceil(threads).max(1);
         std::thread::scope(|s| {
@@ -231,17 +293,37 @@ impl CameraConfig {
             {
                 let first = i * rows_per_chunk;
                 let rows = first..(first + rows_per_chunk).min(self.height);
-                let (pose, raster) = (&pose, raster.as_ref());
-                s.spawn(move || self.render_rows(scene, raster, pose, rows, chunk));
+                s.spawn(move || {
+                    self.render_rows(scene, raster, pose, rows, samples_per_axis, chunk)
+                });
             }
         });
         out
     }
 
     pub fn measure(&self, scene: &Scene, truth: &TruthState, rng: &mut ChaCha8Rng) -> CameraImage {
+        let dn = self.render(scene, truth);
+        self.expose(dn, rng)
+    }
+
+    /// [`CameraConfig::measure`] rendered by [`CameraConfig::render_with`].
+    pub fn measure_with(
+        &self,
+        scene: &Scene,
+        truth: &TruthState,
+        raster: Option<&Heightfield>,
+        samples_per_axis: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> CameraImage {
+        let dn = self.render_with(scene, truth, raster, samples_per_axis);
+        self.expose(dn, rng)
+    }
+
+    /// Noise, rounding and clamping of noise-free pixel values into an image.
+    fn expose(&self, dn: Vec<Option<f64>>, rng: &mut ChaCha8Rng) -> CameraImage {
         let electrons_per_dn = self.electrons_per_dn.max(1e-9);
         let max_dn = self.max_dn();
-        let values = self.render(scene, truth).into_iter().map(|dn| {
+        let values = dn.into_iter().map(|dn| {
             // One draw per pixel, sky or not, keeps the stream independent of the view.
             let z = gaussian(rng, 1.0);
             match dn {
@@ -595,7 +677,7 @@ mod tests {
             "a nadir view of the ground is rendered on a raster"
         );
         let mut rows = vec![None; cfg.width * 7];
-        cfg.render_rows(&scene, raster.as_ref(), &pose, 100..107, &mut rows);
+        cfg.render_rows(&scene, raster.as_ref(), &pose, 100..107, 1, &mut rows);
         assert_eq!(&whole[100 * cfg.width..107 * cfg.width], &rows[..]);
         assert_eq!(
             cfg.render_on(&scene, &truth, 1),
@@ -625,7 +707,7 @@ mod tests {
                 Isometry3::from_parts(truth.position_map_m.into(), truth.attitude) * cfg.extrinsics;
             let fast = cfg.render(&scene, &truth);
             let mut exact = vec![None; cfg.width * cfg.height];
-            cfg.render_rows(&scene, None, &pose, 0..cfg.height, &mut exact);
+            cfg.render_rows(&scene, None, &pose, 0..cfg.height, 1, &mut exact);
             let (w, h) = (cfg.width, cfg.height);
             let value = |img: &[Option<f64>], i: usize| {
                 img[i].unwrap_or_else(|| panic!("a nadir view has no sky"))
