@@ -24,6 +24,11 @@ tracker's own tracked points, `common_*` over the points both tracked. `speed_ra
 opencv_ms / pinpoint_ms (above 1: ours is faster); both times include building the two
 pyramids.
 
+With `--fb-px F` (default 1.0; 0 skips it) ours runs a second time with its forward-backward
+check (`pinpoint eval flow --fb-px F`): tracks that do not come back within F px are lost.
+`pinpoint_fb_epe_mean_px` and `pinpoint_fb_tracked_fraction` are that run's, over its own
+tracked points; OpenCV has no such check, so the like-for-like figures are the ones above.
+
 Prints one JSON object per pair, then a summary line with `"summary": true`.
 
 With `--points CSV` (a header with `x` and `y` columns, other columns ignored, so a tracks CSV
@@ -185,6 +190,15 @@ def compare(args, name, f0, f1, gt):
         ours_json = json.loads(done.stdout)
         with open(csv_path) as f:
             rows = list(csv.DictReader(f))
+        fb_json = None
+        if args.fb_px > 0:
+            fb_cmd = cmd[:cmd.index("--out")] + ["--fb-px", str(args.fb_px), "--json"]
+            fb_done = subprocess.run(fb_cmd, capture_output=True, text=True)
+            if fb_done.returncode != 0:
+                print(f"compare_flow_opencv.py: {' '.join(fb_cmd)} failed: "
+                      f"{fb_done.stderr.strip()}", file=sys.stderr)
+                sys.exit(2)
+            fb_json = json.loads(fb_done.stdout)
     points = np.array([[float(r["x"]), float(r["y"])] for r in rows], np.float32)
     ours_flow = np.array([[float(r["u"]), float(r["v"])] for r in rows])
     ours_status = np.array([r["status"] == "1" for r in rows])
@@ -211,6 +225,10 @@ def compare(args, name, f0, f1, gt):
         "opencv_ms": cv_ms,
         "speed_ratio": cv_ms / ours_ms if ours_ms > 0 else None,
         "pinpoint_reported_epe_mean_px": ours_json["epe_mean_px"],
+        "fb_px": args.fb_px if fb_json else None,
+        "pinpoint_fb_epe_mean_px": fb_json["epe_mean_px"] if fb_json else None,
+        "pinpoint_fb_tracked_fraction": fb_json["tracked_fraction"] if fb_json else None,
+        "pinpoint_fb_ms": fb_json["ms"] if fb_json else None,
     }
 
 
@@ -226,6 +244,8 @@ def main():
     parser.add_argument("--levels", type=int, default=4)
     parser.add_argument("--iterations", type=int, default=30)
     parser.add_argument("--runs", type=int, default=11, help="timed runs of each, median")
+    parser.add_argument("--fb-px", type=float, default=1.0,
+                        help="also run ours with this forward-backward check (0: do not)")
     parser.add_argument("--points", help="CSV with x,y columns: run OpenCV alone on these "
                         "points (needs --pair)")
     parser.add_argument("--out", help="with --points: write OpenCV's tracks here "
@@ -273,6 +293,9 @@ def main():
                                      for r in ok),
         "common_pinpoint_not_worse_on": sum(
             r["common_pinpoint_epe_mean_px"] <= r["common_opencv_epe_mean_px"] for r in ok),
+        "pinpoint_fb_not_worse_on": sum(
+            r["pinpoint_fb_epe_mean_px"] is not None
+            and r["pinpoint_fb_epe_mean_px"] <= r["opencv_epe_mean_px"] for r in ok),
         "median_speed_ratio": statistics.median(r["speed_ratio"] for r in results)
         if results else None,
         "window": args.window, "levels": args.levels, "grid": args.grid,

@@ -7,7 +7,8 @@
 //! Target (issue 7): 1000 tracks on a 1-megapixel frame <= 5 ms. `pyramid_1mp` is the cost of
 //! one frame's pyramid (the service builds it once per frame: a frame is the next image of one
 //! pair and the previous image of the next); `track_1000` tracks between two built pyramids;
-//! `frame_1000` is what each new frame costs the service, one pyramid and the tracks.
+//! `frame_1000` is what each new frame costs the service, one pyramid and the tracks;
+//! `frame_1000_2_threads` the same with the points shared by two threads.
 //! `scripts/compare_flow_opencv.py` times OpenCV on the same work.
 
 // Setup failures of a benchmark are bugs to see at once.
@@ -93,6 +94,16 @@ fn bench(c: &mut Criterion) {
         bench.iter(|| {
             let next = pyramid_for(black_box(&b), &params);
             black_box(track(&pa, &next, black_box(&points), &params))
+        })
+    });
+    let two = LkParams {
+        threads: 2,
+        ..params.clone()
+    };
+    group.bench_function("frame_1000_2_threads", |bench| {
+        bench.iter(|| {
+            let next = pyramid_for(black_box(&b), &two);
+            black_box(track(&pa, &next, black_box(&points), &two))
         })
     });
     group.finish();

@@ -6,20 +6,31 @@
 //! next image by `δ = G⁻¹ Σ (I − J) ∇I`, re-sampling `J` bilinearly at each step, until the
 //! step is below `epsilon_px` or `max_iterations` are spent (a step that undoes the previous
 //! one is halved and ends the level, OpenCV's oscillation test). The estimate passes to the
-//! next finer level doubled. The seed paper's 4 x 4 window and the usual 21 x 21 are both
-//! plain `window_px` values; even windows are centred between pixels.
+//! next finer level doubled. Levels above the finest stop at `COARSE_EPSILON_PX` (0.05 px of
+//! that level) at the tightest: they only start the finer ones. The seed paper's 4 x 4 window
+//! and the usual 21 x 21 are both plain `window_px` values; even windows are centred between
+//! pixels.
+//!
+//! Gradients: the window is sampled one pixel wider all round and the Scharr 3 x 3
+//! derivatives (`[3 10 3]` across, central difference along, / 32: DN per pixel) are taken on
+//! the sample. Bilinear sampling and Scharr are both convolutions and commute, so this is what
+//! sampling precomputed gradient images gives, for a third of the memory reads and no gradient
+//! images to build. Window pixels whose sample falls outside the image get no gradient, so the
+//! reflected border adds nothing (mirrored texture moves the other way).
 //!
 //! Each track gets a [`TrackStatus`] and an error: the mean absolute difference between the
-//! two windows at the final position, DN. A point that starts or ends outside the image, sits
-//! on texture too weak to fix it (smallest eigenvalue of `G` per window pixel below
-//! `min_eigenvalue`), or moves by a non-finite or absurd amount is lost with that reason, never
-//! a NaN. With `forward_backward_px` set, every tracked point is tracked back from the next
-//! image to the previous one and lost when it returns farther than that from where it started.
+//! two windows at the last Gauss-Newton position of the finest level (within `epsilon_px` of
+//! the final one), DN. A point that starts or ends outside the image, sits on texture too weak
+//! to fix it (smallest eigenvalue of `G` per window pixel below `min_eigenvalue`), or moves by
+//! a non-finite or absurd amount is lost with that reason, never a NaN. With
+//! `forward_backward_px` set, every tracked point is tracked back from the next image to the
+//! previous one and lost when it returns farther than that from where it started.
 //!
-//! Speed: windows are sampled row by row into buffers padded to a multiple of 8 columns, the
-//! padding columns carry zero gradients (they add nothing to the sums), and every sum is kept
-//! in 8 lanes, so the inner loops vectorise. The pyramid's border (see [`super::pyramid`])
-//! means no per-pixel bounds test.
+//! Speed: points are tracked level by level, and the memory of the point after next is read
+//! ahead (its rows are a stride apart, which no hardware prefetcher follows). Windows are
+//! sampled row by row into buffers padded to a multiple of 8 columns whose padding carries no
+//! gradient, every sum is kept in 8 lanes, and on a CPU with AVX2 the kernel compiled for it
+//! runs (checked at run time). `threads` shares the points among threads.
 
 // Numeric kernel: windows index scratch buffers sized in `Scratch::new`, and padded pyramid
 // rows whose extent is checked once per window by `window_fits`.
@@ -30,6 +41,8 @@ use super::pyramid::{Level, Pyramid};
 
 /// Largest window side, pixels.
 pub const MAX_WINDOW_PX: usize = 127;
+/// The stop of the Gauss-Newton steps at the levels above the finest, pixels of that level.
+const COARSE_EPSILON_PX: f32 = 0.05;
 /// A step longer than this (level pixels) means the solution ran away.
 const MAX_STEP_PX: f32 = 1.0e4;
 const LANES: usize = 8;
@@ -51,6 +64,8 @@ pub struct LkParams {
     pub min_eigenvalue: f32,
     /// Forward-backward check: lose tracks that come back farther than this, pixels.
     pub forward_backward_px: Option<f32>,
+    /// Threads the points are shared among (1: the calling thread alone).
+    pub threads: usize,
 }
 
 impl Default for LkParams {
@@ -62,6 +77,7 @@ impl Default for LkParams {
             epsilon_px: 0.01,
             min_eigenvalue: 0.1,
             forward_backward_px: None,
+            threads: 1,
         }
     }
 }
@@ -108,6 +124,9 @@ impl LkParams {
                 self.min_eigenvalue.to_string(),
                 "finite and not negative",
             );
+        }
+        if !(1..=64).contains(&self.threads) {
+            return bad("threads", self.threads.to_string(), "1 to 64");
         }
         if let Some(fb) = self.forward_backward_px
             && !(fb.is_finite() && fb > 0.0)
@@ -242,8 +261,34 @@ pub fn track(
         }
         .into());
     }
-    Ok(track_dispatch(prev, next, points, params))
+    let threads = params
+        .threads
+        .min(points.len() / MIN_POINTS_PER_THREAD)
+        .max(1);
+    if threads == 1 {
+        return Ok(track_dispatch(prev, next, points, params));
+    }
+    // Contiguous shares keep each thread's points near each other in the image.
+    let share = points.len().div_ceil(threads);
+    let tracks = std::thread::scope(|scope| {
+        let handles: Vec<_> = points
+            .chunks(share)
+            .map(|chunk| scope.spawn(move || track_dispatch(prev, next, chunk, params)))
+            .collect();
+        let mut all = Vec::with_capacity(points.len());
+        for handle in handles {
+            match handle.join() {
+                Ok(part) => all.extend(part),
+                Err(payload) => std::panic::resume_unwind(payload),
+            }
+        }
+        all
+    });
+    Ok(tracks)
 }
+
+/// Below this many points per thread, splitting costs more than it saves.
+const MIN_POINTS_PER_THREAD: usize = 64;
 
 /// Runs [`track_all`] compiled for AVX2 where the CPU has it (twice the lanes of the SSE2
 /// baseline), else as built.
@@ -356,6 +401,8 @@ struct Scratch {
     column_mask: Vec<f32>,
     /// One row of the next image's window.
     next: Vec<f32>,
+    /// 1 for the window's own columns, 0 for the padding after them.
+    window_mask: Vec<f32>,
 }
 
 impl Scratch {
@@ -375,6 +422,9 @@ impl Scratch {
                 .map(|c| if c < window { 1.0 } else { 0.0 })
                 .collect(),
             next: vec![0.0; lanes_width],
+            window_mask: (0..lanes_width)
+                .map(|c| if c < window { 1.0 } else { 0.0 })
+                .collect(),
         }
     }
 }
@@ -547,11 +597,12 @@ fn sample_previous(level: &Level, x: f32, y: f32, scratch: &mut Scratch) -> Opti
     Some(g.map(|lanes| lanes.iter().sum()))
 }
 
-/// `Σ (J − I) ∇I` for the next image's window at `at`.
+/// `Σ (J − I) ∇I` for the next image's window at `at`, and with `ERROR` the mean `|J − I|`
+/// over the window's own columns (else 0).
 #[inline(always)]
-fn mismatch(level: &Level, at: Placement, scratch: &mut Scratch) -> [f32; 2] {
+fn mismatch<const ERROR: bool>(level: &Level, at: Placement, scratch: &mut Scratch) -> [f32; 3] {
     let (stride, lw) = (level.stride(), scratch.lanes_width);
-    let mut b = [ZERO_LANES; 2];
+    let mut b = [ZERO_LANES; 3];
     for r in 0..scratch.window {
         let (j0, j1) = source_rows(level.image(), at.base + r * stride, stride, lw);
         let j = &mut scratch.next[..lw];
@@ -560,32 +611,22 @@ fn mismatch(level: &Level, at: Placement, scratch: &mut Scratch) -> [f32; 2] {
         let rows = scratch.image[out.clone()]
             .chunks_exact(LANES)
             .zip(scratch.grad_x[out.clone()].chunks_exact(LANES))
-            .zip(scratch.grad_y[out].chunks_exact(LANES));
-        for (j, ((i, gx), gy)) in j.chunks_exact(LANES).zip(rows) {
-            let (j, i, gx, gy) = (lanes(j), lanes(i), lanes(gx), lanes(gy));
+            .zip(scratch.grad_y[out].chunks_exact(LANES))
+            .zip(scratch.window_mask.chunks_exact(LANES));
+        for (j, (((i, gx), gy), mask)) in j.chunks_exact(LANES).zip(rows) {
+            let (j, i, gx, gy, mask) = (lanes(j), lanes(i), lanes(gx), lanes(gy), lanes(mask));
             for l in 0..LANES {
                 let d = j[l] - i[l];
                 b[0][l] += d * gx[l];
                 b[1][l] += d * gy[l];
+                if ERROR {
+                    b[2][l] += d.abs() * mask[l];
+                }
             }
         }
     }
-    b.map(|lanes| lanes.iter().sum())
-}
-
-/// Mean `|J − I|` over the window (its real columns only), DN.
-#[inline(always)]
-fn window_error(level: &Level, at: Placement, scratch: &mut Scratch) -> f32 {
-    let (stride, lw, window) = (level.stride(), scratch.lanes_width, scratch.window);
-    let mut sum = 0.0f32;
-    for r in 0..window {
-        let (j0, j1) = source_rows(level.image(), at.base + r * stride, stride, lw);
-        let j = &mut scratch.next[..lw];
-        bilinear_row(j0, j1, at.weights, j);
-        let i = &scratch.image[r * lw..r * lw + window];
-        sum += j.iter().zip(i).map(|(j, i)| (j - i).abs()).sum::<f32>();
-    }
-    sum / (window * window) as f32
+    let [b1, b2, e] = b.map(|lanes| lanes.iter().sum::<f32>());
+    [b1, b2, e / (scratch.window * scratch.window) as f32]
 }
 
 /// A point on its way down the pyramid.
@@ -595,8 +636,8 @@ struct Progress {
     /// The displacement from `from`, in the current level's pixels.
     shift: [f32; 2],
     lost: Option<TrackStatus>,
-    /// The next image's window at the final position (finest level).
-    final_at: Option<Placement>,
+    /// Mean `|J − I|` at the last Gauss-Newton position of the finest level, DN.
+    error_dn: f32,
 }
 
 /// Tracks every point of `from` (starting the search at the same index of `guess`, next-image
@@ -633,7 +674,7 @@ fn track_many(
             from: p,
             shift: [(g[0] - p[0]) * top_scale, (g[1] - p[1]) * top_scale],
             lost: (!inside(p)).then_some(TrackStatus::StartOutsideImage),
-            final_at: None,
+            error_dn: 0.0,
         });
     }
     let mut touched = 0u32;
@@ -665,15 +706,15 @@ fn track_many(
             None if !inside(to) => Some(TrackStatus::LeftImage),
             None => None,
         };
-        tracks.push(match (lost, p.final_at) {
-            (None, Some(at)) => Track {
+        tracks.push(match lost {
+            None => Track {
                 from_px: p.from,
                 to_px: to,
                 status: TrackStatus::Tracked,
-                error_dn: window_error(&next.levels()[0], at, scratch),
+                error_dn: p.error_dn,
                 forward_backward_px: None,
             },
-            (lost, _) => Track::lost(p.from, lost.unwrap_or(TrackStatus::LeftImage)),
+            Some(status) => Track::lost(p.from, status),
         });
     }
     tracks
@@ -737,13 +778,25 @@ fn refine_level(
     let mut shift = p.shift;
     let mut previous_step = [0.0f32; 2];
     let mut inside = false;
+    // Coarser levels only start the finer ones: a looser stop there saves steps, and the
+    // finest level converges to `epsilon_px` all the same.
+    let epsilon = if finest {
+        params.epsilon_px
+    } else {
+        params.epsilon_px.max(COARSE_EPSILON_PX)
+    };
     for iteration in 0..params.max_iterations {
         let Some(at_next) = place(ln, px + shift[0], py + shift[1], params.window_px, lw) else {
             inside = false;
             break;
         };
         inside = true;
-        let [b1, b2] = mismatch(ln, at_next, scratch);
+        let [b1, b2, error] = if finest {
+            mismatch::<true>(ln, at_next, scratch)
+        } else {
+            mismatch::<false>(ln, at_next, scratch)
+        };
+        p.error_dn = error;
         let step = [
             (a12 * b2 - a22 * b1) * inv_det,
             (a12 * b1 - a11 * b2) * inv_det,
@@ -753,7 +806,7 @@ fn refine_level(
             return;
         }
         shift = [shift[0] + step[0], shift[1] + step[1]];
-        if step[0] * step[0] + step[1] * step[1] <= params.epsilon_px * params.epsilon_px {
+        if step[0] * step[0] + step[1] * step[1] <= epsilon * epsilon {
             break;
         }
         if iteration > 0
@@ -767,14 +820,9 @@ fn refine_level(
         previous_step = step;
     }
     if finest {
-        // The error is read at the final position.
         p.shift = shift;
-        p.final_at = if inside {
-            place(ln, px + shift[0], py + shift[1], params.window_px, lw)
-        } else {
-            None
-        };
-        if p.final_at.is_none() {
+        let fits = place(ln, px + shift[0], py + shift[1], params.window_px, lw).is_some();
+        if !(inside && fits) {
             p.lost = Some(TrackStatus::LeftImage);
         }
     } else {
