@@ -379,6 +379,8 @@ pub struct ShmLanderState {
     pub gravity_direction_body: ShmVectorEstimate,
     pub time_to_contact_s: ShmScalarEstimate,
     pub ground_slope: ShmSlopeEstimate,
+    pub flow_velocity_map_m_s: ShmVectorEstimate,
+    pub flow_time_to_contact_s: ShmScalarEstimate,
     /// Entries of `sensors` in use.
     pub sensor_count: u32,
     /// 1 when the state had more than [`MAX_STATE_SENSORS`] sensors.

@@ -533,13 +533,14 @@ fn print_state(s: &v1::LanderState) {
         s.t_ns as f64 * 1e-9,
         s.snapshot_seq
     );
-    let vec_fields: [(&str, &Option<v1::Vector3Estimate>); 6] = [
+    let vec_fields: [(&str, &Option<v1::Vector3Estimate>); 7] = [
         ("position_map_m", &s.position_map_m),
         ("velocity_map_m_s", &s.velocity_map_m_s),
         ("velocity_body_m_s", &s.velocity_body_m_s),
         ("angular_rate_body_rad_s", &s.angular_rate_body_rad_s),
         ("gravity_direction_map", &s.gravity_direction_map),
         ("gravity_direction_body", &s.gravity_direction_body),
+        ("flow_velocity_map_m_s", &s.flow_velocity_map_m_s),
     ];
     for (name, e) in vec_fields {
         if let Some(e) = e {
@@ -567,6 +568,7 @@ fn print_state(s: &v1::LanderState) {
     for (name, e) in [
         ("altitude_agl_m", &s.altitude_agl_m),
         ("time_to_contact_s", &s.time_to_contact_s),
+        ("flow_time_to_contact_s", &s.flow_time_to_contact_s),
     ] {
         if let Some(e) = e {
             println!(

@@ -153,6 +153,18 @@ pub fn lander_state(s: &LanderState, snapshot_seq: u64) -> v1::LanderState {
             &mut un,
         ),
         ground_slope: field("ground_slope", &s.ground_slope, slope_estimate, &mut un),
+        flow_velocity_map_m_s: field(
+            "flow_velocity_map_m_s",
+            &s.flow_velocity_map_m_s,
+            vector_estimate,
+            &mut un,
+        ),
+        flow_time_to_contact_s: field(
+            "flow_time_to_contact_s",
+            &s.flow_time_to_contact_s,
+            scalar_estimate,
+            &mut un,
+        ),
         sensors: s.sensors.iter().map(health).collect(),
         unavailable: un,
         snapshot_seq,

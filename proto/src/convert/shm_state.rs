@@ -217,6 +217,14 @@ pub fn to_shm(state: &v1::LanderState) -> (ShmHeader, ShmLanderState) {
         ),
         time_to_contact_s: scalar_to_shm(state.time_to_contact_s.as_ref(), r("time_to_contact_s")),
         ground_slope: slope_to_shm(state.ground_slope.as_ref(), r("ground_slope")),
+        flow_velocity_map_m_s: vector_to_shm(
+            state.flow_velocity_map_m_s.as_ref(),
+            r("flow_velocity_map_m_s"),
+        ),
+        flow_time_to_contact_s: scalar_to_shm(
+            state.flow_time_to_contact_s.as_ref(),
+            r("flow_time_to_contact_s"),
+        ),
         sensor_count: state.sensors.len().min(MAX_STATE_SENSORS) as u32,
         sensors_truncated: u32::from(state.sensors.len() > MAX_STATE_SENSORS),
         sensors,
@@ -417,6 +425,16 @@ pub fn from_shm(
         )?,
         time_to_contact_s: scalar_from_shm("time_to_contact_s", &s.time_to_contact_s, &mut un)?,
         ground_slope: slope_from_shm("ground_slope", &s.ground_slope, &mut un)?,
+        flow_velocity_map_m_s: vector_from_shm(
+            "flow_velocity_map_m_s",
+            &s.flow_velocity_map_m_s,
+            &mut un,
+        )?,
+        flow_time_to_contact_s: scalar_from_shm(
+            "flow_time_to_contact_s",
+            &s.flow_time_to_contact_s,
+            &mut un,
+        )?,
         sensors: s
             .sensors
             .iter()
@@ -467,6 +485,15 @@ mod tests {
                 aspect_rad: 2.0,
                 source: "lidar_stripes".into(),
             }),
+            flow_velocity_map_m_s: Some(v1::Vector3Estimate {
+                value: Some(v1::Vector3 {
+                    x: 3.0,
+                    y: -1.0,
+                    z: -10.0,
+                }),
+                covariance: vec![1e-4; 9],
+                source: "optical_flow".into(),
+            }),
             sensors: vec![
                 v1::SensorHealth {
                     sensor_id: "imu0".into(),
@@ -490,6 +517,7 @@ mod tests {
                 "gravity_direction_map",
                 "gravity_direction_body",
                 "time_to_contact_s",
+                "flow_time_to_contact_s",
             ]
             .iter()
             .map(|f| v1::Unavailable {

@@ -75,6 +75,83 @@ pub struct StateConfig {
     pub doppler_shift_sigma_hz: f64,
     /// 1-sigma of one altimeter slant range, m.
     pub altimeter_range_sigma_m: f64,
+    /// Optical flow on camera frames (`[state.flow]`).
+    pub flow: FlowSettings,
+}
+
+/// Optical flow on camera frames: a second source of velocity and time to contact
+/// (`pinpoint_core::state::flow`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FlowSettings {
+    pub enabled: bool,
+    /// Points tracked: a grid this many pixels apart.
+    pub grid_step_px: usize,
+    /// Lucas-Kanade window side, pixels.
+    pub window_px: usize,
+    /// Pyramid levels, the image included.
+    pub levels: usize,
+    /// Tracks that do not come back within this many pixels are dropped; 0 turns it off.
+    pub forward_backward_px: f32,
+    /// Camera frames further apart than this are not paired, s.
+    pub max_gap_s: f64,
+}
+
+impl Default for FlowSettings {
+    fn default() -> Self {
+        let core = pinpoint_core::state::flow::FlowConfig::default();
+        FlowSettings {
+            enabled: core.enabled,
+            grid_step_px: core.grid_step_px,
+            window_px: core.lk.window_px,
+            levels: core.lk.levels,
+            forward_backward_px: core.lk.forward_backward_px.unwrap_or(0.0),
+            max_gap_s: core.max_gap_s,
+        }
+    }
+}
+
+impl FlowSettings {
+    /// The core's flow configuration.
+    pub fn flow_config(&self) -> pinpoint_core::state::flow::FlowConfig {
+        let core = pinpoint_core::state::flow::FlowConfig::default();
+        pinpoint_core::state::flow::FlowConfig {
+            enabled: self.enabled,
+            grid_step_px: self.grid_step_px,
+            lk: pinpoint_core::vision::LkParams {
+                window_px: self.window_px,
+                levels: self.levels,
+                forward_backward_px: (self.forward_backward_px > 0.0)
+                    .then_some(self.forward_backward_px),
+                ..core.lk
+            },
+            max_gap_s: self.max_gap_s,
+            ..core
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        if self.grid_step_px == 0 {
+            return bad("state.flow.grid_step_px must be at least 1".into());
+        }
+        if !(self.max_gap_s.is_finite() && self.max_gap_s > 0.0) {
+            return bad(format!(
+                "state.flow.max_gap_s must be finite and positive, got {}",
+                self.max_gap_s
+            ));
+        }
+        if !(self.forward_backward_px.is_finite() && self.forward_backward_px >= 0.0) {
+            return bad(format!(
+                "state.flow.forward_backward_px must be finite and not negative, got {}",
+                self.forward_backward_px
+            ));
+        }
+        self.flow_config()
+            .lk
+            .validate()
+            .map_err(|e| ConfigError::Invalid(format!("state.flow: {e}")))
+    }
 }
 
 impl Default for StateConfig {
@@ -85,6 +162,7 @@ impl Default for StateConfig {
             sun_sensor_sigma_rad: 2e-4,
             doppler_shift_sigma_hz: 5.0,
             altimeter_range_sigma_m: 0.05,
+            flow: FlowSettings::default(),
         }
     }
 }
@@ -375,6 +453,7 @@ impl Config {
         }
         self.dem_geometry()?;
         self.hazard.validate()?;
+        self.state.flow.validate()?;
         let d = &self.dem;
         if !(d.fusion_period_s.is_finite() && (0.01..=3600.0).contains(&d.fusion_period_s)) {
             return bad(format!(
@@ -452,6 +531,7 @@ impl Config {
             sun_sensor_sigma_rad: s.sun_sensor_sigma_rad,
             doppler_shift_sigma_hz: s.doppler_shift_sigma_hz,
             altimeter_range_sigma_m: s.altimeter_range_sigma_m,
+            flow: s.flow.flow_config(),
             ..Default::default()
         }
     }

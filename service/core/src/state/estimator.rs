@@ -15,6 +15,12 @@
 //!   (see [`StateEstimator::process_with_dem`]) the height above the DEM cell under the
 //!   lander, which also updates the navigation filter's vertical position.
 //! - Navigation fix: position update (the first one initialises the position).
+//! - Camera: optical flow against the camera's previous frame ([`super::flow`]) gives the
+//!   camera's velocity over the pair, which becomes the body origin's velocity at the frame
+//!   (lever arm and half the interval's acceleration taken off) and a body-frame velocity
+//!   update beside Doppler's; and a time to contact that needs neither the altimeter nor the
+//!   filter. Both are in [`LanderState`] as `flow_velocity_map_m_s` and
+//!   `flow_time_to_contact_s`; the camera's health says why when flow gives nothing.
 //! - LIDAR: a range image gives the ground slope by a plane fit; point scans are the seed
 //!   paper's stripes, and the newest two from different sensors give the slope by the two-line
 //!   method. Both need the pose.
@@ -40,6 +46,7 @@ use nalgebra::{Isometry3, Matrix3, Translation3, UnitVector3, Vector3};
 use super::altimeter::{self, AltimeterLimits, SlantRange};
 use super::attitude::{AttitudeFilter, AttitudeFilterConfig, UpdateOutcome};
 use super::doppler::{self, DopplerSolverConfig, SolutionStatus, VelocityPrior};
+use super::flow::{self, FlowConfig, FlowOutcome, FlowStage};
 use super::gravity;
 use super::lander::{
     Estimate, HealthStatus, LanderState, ScalarEstimate, SensorHealth, SlopeEstimate, Unavailable,
@@ -49,7 +56,7 @@ use super::latest::{LatestMeasurements, SensorSpec};
 use super::nav::{NavFilter, NavFilterConfig};
 use super::slope::{self, FitConfig};
 use super::ttc::{self, TtcConfig};
-use crate::frame::{Frame, ImuSample, LidarData, LidarScan, Payload};
+use crate::frame::{CameraImage, Frame, ImuSample, LidarData, LidarScan, Payload};
 use crate::sensor::SensorId;
 
 /// The noise of the sensors and the tuning of the estimators.
@@ -78,6 +85,8 @@ pub struct EstimatorConfig {
     /// The static cross-check applies only below this filtered speed, m/s.
     pub static_max_speed_m_s: f64,
     pub gravity_check: gravity::GravityCheckLimits,
+    /// Optical flow from the camera.
+    pub flow: FlowConfig,
 }
 
 impl Default for EstimatorConfig {
@@ -103,6 +112,7 @@ impl Default for EstimatorConfig {
             static_limits: gravity::StaticLimits::default(),
             static_max_speed_m_s: 0.2,
             gravity_check: gravity::GravityCheckLimits::default(),
+            flow: FlowConfig::default(),
         }
     }
 }
@@ -170,6 +180,7 @@ pub struct StateEstimator {
     stripes: BTreeMap<SensorId, (u64, Vec<Vector3<f64>>)>,
     findings: BTreeMap<SensorId, Finding>,
     static_check: StaticCheck,
+    flow: FlowStage,
 }
 
 impl StateEstimator {
@@ -186,6 +197,7 @@ impl StateEstimator {
         ]) {
             return Err(EstimatorConfigError::NotPositive { field, value });
         }
+        let flow = FlowStage::new(config.flow.clone());
         Ok(StateEstimator {
             attitude: AttitudeFilter::new(config.attitude.clone())?,
             nav: NavFilter::new(config.nav.clone())?,
@@ -197,6 +209,7 @@ impl StateEstimator {
             stripes: BTreeMap::new(),
             findings: BTreeMap::new(),
             static_check: StaticCheck::default(),
+            flow,
         })
     }
 
@@ -242,7 +255,7 @@ impl StateEstimator {
                 outcome_finding(outcome.map_err(|e| e.to_string()), "nav fix")
             }
             Payload::Lidar(scan) => self.lidar(t, id, scan),
-            Payload::Camera(_) => None,
+            Payload::Camera(image) => self.camera(t, id, image),
         };
         match finding {
             Some((status, reason)) => {
@@ -423,6 +436,73 @@ impl StateEstimator {
         }
         reasons.extend(gated);
         (!reasons.is_empty()).then(|| (HealthStatus::Degraded, reasons.join("; ")))
+    }
+
+    /// Optical flow against the camera's previous frame; its velocity updates the filter.
+    fn camera(
+        &mut self,
+        t: u64,
+        id: &SensorId,
+        image: &CameraImage,
+    ) -> Option<(HealthStatus, String)> {
+        let q = self.attitude.attitude();
+        let down = self.down_map();
+        // The camera's own height: the altimeter's height carried to this frame, less the
+        // camera's offset below the body origin.
+        let height = match (self.altitude_at(t), q) {
+            (Ok(h), Some(q)) => {
+                let offset_down = (q * image.extrinsics.translation.vector).dot(&down);
+                Some((h.value + offset_down, h.sigma.unwrap_or(0.0)))
+            }
+            _ => None,
+        };
+        let fix = match self.flow.process(t, id, image, q.as_ref(), height, &down) {
+            FlowOutcome::Disabled | FlowOutcome::Started(_) => return None,
+            FlowOutcome::Unusable(reason) => return Some((HealthStatus::Degraded, reason)),
+            FlowOutcome::Tracked(fix) => *fix,
+        };
+        let motion = match &fix.motion {
+            Ok(m) => m,
+            Err(e) => return Some((HealthStatus::Degraded, format!("optical flow: {e}"))),
+        };
+        if !fix.has_height {
+            return Some((
+                HealthStatus::Degraded,
+                "optical flow: no height above the ground yet, velocity not metric (time to \
+                 contact only)"
+                    .into(),
+            ));
+        }
+        let (Some(q), Some((_, imu))) = (q, &self.last_imu) else {
+            return None;
+        };
+        let rate = self
+            .attitude
+            .corrected_rate_rad_s(&imu.angular_rate_body_rad_s)
+            .unwrap_or(imu.angular_rate_body_rad_s);
+        let position = self.nav.position_map_m().unwrap_or_else(Vector3::zeros);
+        let bias = self.nav.accel_bias_m_s2().unwrap_or_else(Vector3::zeros);
+        let acceleration = gravity::gravity_map_m_s2(&position)
+            .map(|g| q * (imu.specific_force_body_m_s2 - bias) + g)
+            .unwrap_or_else(|_| Vector3::zeros());
+        let velocity_map = flow::body_velocity_at_end(
+            &motion.velocity_map_m_s,
+            &q,
+            &rate,
+            &image.extrinsics.translation.vector,
+            &acceleration,
+            fix.dt_s,
+        );
+        let (v_body, cov_body) =
+            flow::to_body(&velocity_map, &motion.velocity_covariance_m2_s2, &q);
+        match self.nav.update_velocity_body(&v_body, &cov_body, &q) {
+            Err(e) => Some((HealthStatus::Failed, format!("optical flow velocity: {e}"))),
+            Ok(UpdateOutcome::Gated { nis, threshold }) => Some((
+                HealthStatus::Degraded,
+                format!("optical flow velocity gated: NIS {nis:.1} > {threshold:.1}"),
+            )),
+            Ok(_) => None,
+        }
     }
 
     fn altimeter(
@@ -649,6 +729,7 @@ impl StateEstimator {
             &state.velocity_map_m_s,
             &self.config.ttc,
         );
+        (state.flow_velocity_map_m_s, state.flow_time_to_contact_s) = self.flow_estimates(now);
         state.ground_slope = match &self.slope {
             Some((_, s)) => Ok(s.clone()),
             None => Err(Unavailable::new(
@@ -656,6 +737,58 @@ impl StateEstimator {
             )),
         };
         state
+    }
+
+    /// The newest optical-flow velocity and time to contact (not carried forward: they are the
+    /// values at the newest camera frame, whose time `LanderState::t_ns` may be after).
+    fn flow_estimates(&self, now: u64) -> (Estimate<VectorEstimate>, Estimate<ScalarEstimate>) {
+        let not_yet = |what: &str| {
+            if self.flow.config().enabled {
+                Unavailable::new(format!(
+                    "no {what} from optical flow yet: needs two camera frames"
+                ))
+            } else {
+                Unavailable::new("optical flow is disabled in the configuration")
+            }
+        };
+        let Some(fix) = self.flow.latest() else {
+            return (Err(not_yet("velocity")), Err(not_yet("time to contact")));
+        };
+        let age_s = now.saturating_sub(fix.t_ns) as f64 * 1e-9;
+        if age_s > self.flow.config().max_gap_s {
+            let stale = Unavailable::new(format!(
+                "the newest optical-flow solution is {age_s:.1} s old"
+            ));
+            return (Err(stale.clone()), Err(stale));
+        }
+        let motion = match &fix.motion {
+            Ok(m) => m,
+            Err(e) => {
+                let u = Unavailable::new(format!("optical flow: {e}"));
+                return (Err(u.clone()), Err(u));
+            }
+        };
+        let velocity = if fix.has_height {
+            Ok(VectorEstimate {
+                value: motion.velocity_map_m_s,
+                covariance: Some(motion.velocity_covariance_m2_s2),
+                source: "optical_flow",
+            })
+        } else {
+            Err(Unavailable::new(
+                "no height above the ground at the first frame: the flow velocity is not metric",
+            ))
+        };
+        let ttc = match (motion.time_to_contact_s, &motion.ttc_unavailable) {
+            (Some((value, sigma)), _) => Ok(ScalarEstimate {
+                value,
+                sigma: Some(sigma),
+                source: "optical_flow",
+            }),
+            (None, Some(why)) => Err(Unavailable::new(why.clone())),
+            (None, None) => Err(Unavailable::new("no time to contact from optical flow")),
+        };
+        (velocity, ttc)
     }
 
     /// The newest altimeter height carried forward to `now` with the vertical velocity.

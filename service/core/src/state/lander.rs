@@ -89,6 +89,11 @@ pub struct LanderState {
     pub gravity_direction_body: Estimate<VectorEstimate>,
     pub time_to_contact_s: Estimate<ScalarEstimate>,
     pub ground_slope: Estimate<SlopeEstimate>,
+    /// The camera's velocity over the newest frame pair by optical flow, map frame.
+    pub flow_velocity_map_m_s: Estimate<VectorEstimate>,
+    /// Time to contact by optical flow alone (scale change of the ground), at the newest
+    /// camera frame.
+    pub flow_time_to_contact_s: Estimate<ScalarEstimate>,
     pub sensors: Vec<SensorHealth>,
 }
 
@@ -107,6 +112,8 @@ impl LanderState {
             gravity_direction_map: Err(u.clone()),
             gravity_direction_body: Err(u.clone()),
             time_to_contact_s: Err(u.clone()),
+            flow_velocity_map_m_s: Err(u.clone()),
+            flow_time_to_contact_s: Err(u.clone()),
             ground_slope: Err(u),
             sensors,
         }

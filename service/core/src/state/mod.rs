@@ -9,6 +9,7 @@ pub mod altimeter;
 pub mod attitude;
 pub mod doppler;
 pub mod estimator;
+pub mod flow;
 pub mod gravity;
 pub mod lander;
 pub mod latest;
