@@ -452,7 +452,7 @@ impl StateEstimator {
         let height = match (self.altitude_at(t), q) {
             (Ok(h), Some(q)) => {
                 let offset_down = (q * image.extrinsics.translation.vector).dot(&down);
-                Some((h.value + offset_down, h.sigma.unwrap_or(0.0)))
+                Some((h.value - offset_down, h.sigma.unwrap_or(0.0)))
             }
             _ => None,
         };
