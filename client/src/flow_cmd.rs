@@ -64,9 +64,73 @@ pub struct FlowArgs {
     /// status 1 for a good track, 0 for a lost one (whose u and v are 0).
     #[arg(long)]
     pub out: PathBuf,
+    /// Frame-to-frame motion fitted to the good tracks by RANSAC (inlier threshold 1 px), in
+    /// the JSON: the 3x3 matrix taking frame0 pixels to frame1 (for registering the frames),
+    /// its inliers and error, and its rotation, scale and translation at the image centre.
+    #[arg(long, value_enum, default_value = "homography")]
+    pub motion: MotionArg,
     /// Print a JSON summary instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The motion model `pinpoint flow` fits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MotionArg {
+    Homography,
+    Affine,
+    None,
+}
+
+/// The motion fitted to the good tracks, as JSON (`{"error": ...}` when there is none).
+pub fn motion_json(
+    tracks: &[Track],
+    model: MotionArg,
+    width: usize,
+    height: usize,
+) -> serde_json::Value {
+    use pinpoint_core::vision::motion::{
+        AffineParts, Correspondence, MotionModel, RansacParams, fit_motion,
+    };
+    let model = match model {
+        MotionArg::None => return serde_json::Value::Null,
+        MotionArg::Homography => MotionModel::Homography,
+        MotionArg::Affine => MotionModel::Affine,
+    };
+    let matches: Vec<Correspondence> = tracks
+        .iter()
+        .filter(|t| t.is_tracked())
+        .map(|t| Correspondence {
+            from_px: [f64::from(t.from_px[0]), f64::from(t.from_px[1])],
+            to_px: [f64::from(t.to_px[0]), f64::from(t.to_px[1])],
+        })
+        .collect();
+    let params = RansacParams {
+        model,
+        ..RansacParams::default()
+    };
+    match fit_motion(&matches, &params) {
+        Err(e) => serde_json::json!({ "model": model.to_string(), "error": e.to_string() }),
+        Ok(fit) => {
+            let centre = [width as f64 / 2.0, height as f64 / 2.0];
+            let parts = fit
+                .local_affine(centre)
+                .and_then(|a| AffineParts::from_matrix(&a));
+            let m = fit.matrix;
+            serde_json::json!({
+                "model": model.to_string(),
+                "matrix": [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]],
+                "inliers": fit.inlier_count,
+                "tracks": matches.len(),
+                "rms_error_px": fit.rms_error_px,
+                "at_centre": parts.map(|p| serde_json::json!({
+                    "rotation_deg": p.rotation_rad.to_degrees(),
+                    "scale": p.scale,
+                    "translation_px": fit.apply(centre).map(|c| [c[0] - centre[0], c[1] - centre[1]]),
+                })),
+            })
+        }
+    }
 }
 
 /// `pinpoint eval flow` arguments.
@@ -276,6 +340,7 @@ pub fn run_flow(args: &FlowArgs) -> Result<String, FlowCmdError> {
         "pyramid_ms": run.pyramid_ms,
         "track_ms": run.track_ms,
         "out": args.out.display().to_string(),
+        "motion": motion_json(&run.tracks, args.motion, run.width, run.height),
     })
     .to_string())
 }

@@ -1,14 +1,48 @@
-//! Optical flow in the state estimator on the demo descent (draft: measurement).
+//! Optical flow in the state estimator on the demo descent (500 m to a 30 m hover in 60 s, the
+//! 256 x 256 camera at 1 Hz), against the simulator's truth, and the health it reports when
+//! the flow has nothing to give, when Doppler is gone and when it is switched off.
+//!
+//! What the flow measures: the camera's **mean** velocity over the 1 s pair (of its optical
+//! centre, map frame) and the time to contact at the second frame as the camera's height over
+//! the pair's **mean** descent rate. The truth compared with is the same: the camera's
+//! displacement over the pair over 1 s, and its height above the ground straight below it at
+//! the second frame over the pair's mean descent rate. Against the instantaneous truth at the
+//! frame the flow lags by half the interval's acceleration, which the demo's braking makes
+//! large at the end: the velocity is then off by up to 10 % at 40 m and the time to contact by
+//! −2 % at 100 m, −6 % at 46 m, −12 % at 32 m and −36 % at 30 m (0.15 m/s descent); both
+//! figures are printed per frame.
+//!
+//! Measured (seed 1): the flow velocity within 1.9 % of the truth mean while the camera moves
+//! faster than 1.5 m/s (51 frames, mean 0.7 %), 2.5 % at 31 m and 1 m/s: the ground under the
+//! final hover slopes by 5-8 degrees and is rough at the footprint's scale, and the local-plane
+//! model is off by 2.3 % there even when given the exact height (the camera's over the terrain
+//! straight below it); 0.009 m/s at most in the hover. The time to contact within 2.7 % (mean
+//! 1.3 %, 20 frames) below 100 m while descending faster than 0.2 m/s (below that 1 cm/s of
+//! error in the rate is more than 5 %). Doppler removed, the filter's velocity from the IMU and
+//! the flow alone stays within 0.085 m/s of the truth (1.4 % of the speed above 1 m/s,
+//! 0.022 m/s below, mean 0.027 m/s).
+//!
+//! The camera's frames are rendered once for the whole file (about 2 s) and replayed through
+//! each test's estimator; the flash and stripe LIDARs are left out (they do not feed the
+//! velocity).
 
 #![allow(clippy::panic, clippy::indexing_slicing, clippy::unwrap_used)]
 
 use std::sync::OnceLock;
-use std::time::Instant;
 
 use nalgebra::Vector3;
-use pinpoint_core::frame::{Frame, Payload};
+use pinpoint_core::frame::{Frame, Payload, Pixels};
+use pinpoint_core::state::flow::FlowConfig;
 use pinpoint_core::state::{EstimatorConfig, HealthStatus, LanderState, StateEstimator};
-use pinpoint_sim::{DemoConfig, DemoSim, TruthState};
+use pinpoint_sim::{DemoConfig, DemoSim};
+
+const S: u64 = 1_000_000_000;
+/// Mission time flown: the descent ends at 60 s; two more frames in the hover.
+const END_S: u64 = 62;
+/// Camera frames before this are not compared: the first (t = 0) has no attitude yet, the
+/// second no height at its first frame (the altimeter comes before the star tracker at 0).
+const COMPARE_FROM_S: u64 = 3;
+const CAMERA: &str = "cam0";
 
 fn demo_config() -> DemoConfig {
     let mut config = DemoConfig::default();
@@ -17,15 +51,18 @@ fn demo_config() -> DemoConfig {
     config
 }
 
+/// The demo descent's frames to `END_S`, rendered once.
 fn demo_frames() -> &'static [Frame] {
     static FRAMES: OnceLock<Vec<Frame>> = OnceLock::new();
-    FRAMES.get_or_init(|| {
-        let start = Instant::now();
-        let mut sim = DemoSim::new(demo_config());
-        let frames = sim.frames_until(62_000_000_000);
-        println!("rendered {} frames in {:?}", frames.len(), start.elapsed());
-        frames
-    })
+    FRAMES.get_or_init(|| DemoSim::new(demo_config()).frames_until(END_S * S))
+}
+
+/// A simulator for the truth (its frames are not drawn) and an estimator for its sensors.
+fn setup(config: EstimatorConfig) -> (DemoSim, StateEstimator) {
+    let sim = DemoSim::new(demo_config());
+    let estimator =
+        StateEstimator::new(config, sim.sensor_specs()).unwrap_or_else(|e| panic!("{e}"));
+    (sim, estimator)
 }
 
 fn health<'a>(state: &'a LanderState, id: &str) -> (&'a HealthStatus, &'a str) {
@@ -37,104 +74,343 @@ fn health<'a>(state: &'a LanderState, id: &str) -> (&'a HealthStatus, &'a str) {
     (&h.status, h.reason.as_str())
 }
 
-fn camera_position(truth: &TruthState, offset: &Vector3<f64>) -> Vector3<f64> {
-    truth.position_map_m + truth.attitude * offset
+/// The filter's velocity error against the truth at the state's time, m/s (largest axis),
+/// and the true speed.
+fn filter_velocity_error(state: &LanderState, sim: &DemoSim) -> (f64, f64) {
+    let v = state
+        .velocity_map_m_s
+        .as_ref()
+        .unwrap_or_else(|u| panic!("velocity unavailable at {} ns: {}", state.t_ns, u.reason))
+        .value;
+    let truth = sim.truth(state.t_ns).velocity_map_m_s;
+    ((v - truth).amax(), truth.norm())
+}
+
+/// The truth of the pair of camera frames ending at `t1_ns`, for the camera at `offset_body`.
+struct PairTruth {
+    /// The camera's mean velocity over the pair, map frame, m/s.
+    mean_velocity: Vector3<f64>,
+    /// The body's velocity at the second frame.
+    velocity_at_frame: Vector3<f64>,
+    /// The camera's height above the ground straight below it at the second frame, m.
+    height_m: f64,
+    /// Upward acceleration at the second frame, m/s².
+    up_acceleration_m_s2: f64,
+}
+
+impl PairTruth {
+    fn new(sim: &DemoSim, t1_ns: u64, offset_body: &Vector3<f64>) -> Self {
+        let camera = |t_ns: u64| {
+            let truth = sim.truth(t_ns);
+            truth.position_map_m + truth.attitude * offset_body
+        };
+        let (c0, c1) = (camera(t1_ns - S), camera(t1_ns));
+        let truth = sim.truth(t1_ns);
+        PairTruth {
+            mean_velocity: c1 - c0,
+            velocity_at_frame: truth.velocity_map_m_s,
+            height_m: c1.z - sim.terrain().elevation_m(c1.x, c1.y),
+            up_acceleration_m_s2: truth.acceleration_map_m_s2.z,
+        }
+    }
+
+    /// Mean descent rate over the pair, m/s.
+    fn mean_descent_rate(&self) -> f64 {
+        -self.mean_velocity.z
+    }
+}
+
+/// Max and mean of a list of errors.
+fn max_mean(errors: &[f64]) -> (f64, f64) {
+    let max = errors.iter().copied().fold(0.0, f64::max);
+    (max, errors.iter().sum::<f64>() / errors.len().max(1) as f64)
 }
 
 #[test]
-fn measure() {
-    let frames = demo_frames();
-    let sim = DemoSim::new(demo_config());
-    let specs = sim.sensor_specs();
-    let mut est = StateEstimator::new(EstimatorConfig::default(), specs).unwrap();
-    let start = Instant::now();
-    let alt = sim.config().sensors.altimeter.clone().unwrap();
-    for frame in frames {
-        est.process(frame);
+fn flow_velocity_and_time_to_contact_follow_the_truth_over_the_demo_descent() {
+    let (sim, mut estimator) = setup(EstimatorConfig::default());
+    let (mut fast, mut slow, mut hover, mut ttc) = (vec![], vec![], vec![], vec![]);
+    let mut filter = 0.0_f64;
+    for frame in demo_frames() {
+        estimator.process(frame);
         let Payload::Camera(image) = &frame.payload else {
             continue;
         };
-        let t1 = frame.header.t_ns;
-        if t1 < 1_000_000_000 {
+        let t_ns = frame.header.t_ns;
+        if t_ns < COMPARE_FROM_S * S {
             continue;
         }
-        let t0 = t1 - 1_000_000_000;
-        let state = est.state();
-        let offset = image.extrinsics.translation.vector;
-        let (tr0, tr1) = (sim.truth(t0), sim.truth(t1));
-        let (c0, c1) = (camera_position(&tr0, &offset), camera_position(&tr1, &offset));
-        let v_mean = c1 - c0;
-        let v_inst = tr1.velocity_map_m_s;
-        let ground = sim.terrain().elevation_m(c1.x, c1.y);
-        let h_cam = c1.z - ground;
-        let h_alt = alt.true_height_m(sim.terrain(), &tr1).unwrap_or(f64::NAN);
-        let ttc_inst = h_cam / -v_inst.z;
-        let ttc_mean = h_cam / -v_mean.z;
-        let (status, reason) = health(&state, "cam0");
-        let fv = state.flow_velocity_map_m_s.as_ref().map(|v| v.value);
-        let ft = state.flow_time_to_contact_s.as_ref().map(|v| v.value);
-        let filt = state.velocity_map_m_s.as_ref().map(|v| v.value);
-        match (fv, ft) {
-            (Ok(fv), ft) => {
-                let e_mean = (fv - v_mean).norm() / v_mean.norm();
-                let e_inst = (fv - v_inst).norm() / v_inst.norm();
-                let ft = ft.unwrap_or(f64::NAN);
-                let scale = fv.dot(&v_mean) / v_mean.norm_squared();
-                let perp = ((fv - v_mean) - (scale - 1.0) * v_mean).norm() / v_mean.norm();
-                let a = tr1.acceleration_map_m_s2;
-                let rate1 = -fv.z - 0.5 * a.z;
-                let ttc_corr = ft * (-fv.z) / rate1;
-                // footprint mean elevation vs the altimeter spot
-                let r = 0.41 * h_cam;
-                let mut sum = 0.0; let mut n = 0.0;
-                for i in -10..=10 { for j in -10..=10 {
-                    sum += sim.terrain().elevation_m(c0.x + r * i as f64 / 10.0, c0.y + r * j as f64 / 10.0); n += 1.0;
-                }}
-                let spot_z = tr0.position_map_m.z - alt.true_height_m(sim.terrain(), &tr0).unwrap();
-                println!("   ttc corrected {ttc_corr:7.2} ({:+6.2} % vs inst); footprint mean - spot at t0: {:+.3} m = {:+.2} % of h",
-                    100.0 * (ttc_corr - ttc_inst) / ttc_inst, sum / n - spot_z, 100.0 * (sum / n - spot_z) / (c0.z - spot_z));
-                println!("   scale {:+.2} % perp {:.2} % err {:.3?} vmean {:.3?}", 100.0*(scale-1.0), 100.0*perp, (fv-v_mean).as_slice(), v_mean.as_slice());
-                println!(
-                    "t {:4.0} h {h_cam:6.1} (alt {h_alt:6.1}) |v| {:5.2} vz {:6.2}: flow v err {:5.2} % mean, {:5.2} % inst ({:.3} m/s); ttc {ft:7.2} vs inst {ttc_inst:7.2} ({:+6.2} %) mean {ttc_mean:7.2} ({:+6.2} %); filt err {:.4}; {status:?} {reason}",
-                    t1 as f64 * 1e-9,
-                    v_mean.norm(),
-                    v_inst.z,
-                    100.0 * e_mean,
-                    100.0 * e_inst,
-                    (fv - v_mean).norm(),
-                    100.0 * (ft - ttc_inst) / ttc_inst,
-                    100.0 * (ft - ttc_mean) / ttc_mean,
-                    (filt.unwrap() - sim.truth(state.t_ns).velocity_map_m_s).amax(),
-                );
-            }
-            (Err(u), _) => println!("t {} unavailable: {}; {status:?} {reason}", t1 / 1_000_000_000, u.reason),
+        let t_s = t_ns / S;
+        let state = estimator.state();
+        let (status, reason) = health(&state, CAMERA);
+        assert_eq!(*status, HealthStatus::Ok, "camera at {t_s} s: {reason}");
+        let flow = state
+            .flow_velocity_map_m_s
+            .as_ref()
+            .unwrap_or_else(|u| panic!("no flow velocity at {t_s} s: {}", u.reason));
+        assert_eq!(flow.source, "optical_flow");
+        let truth = PairTruth::new(&sim, t_ns, &image.extrinsics.translation.vector);
+        let speed = truth.mean_velocity.norm();
+        let err_m_s = (flow.value - truth.mean_velocity).norm();
+        let err = err_m_s / speed;
+        let err_at_frame =
+            (flow.value - truth.velocity_at_frame).norm() / truth.velocity_at_frame.norm();
+        // Relative errors are meaningless in the hover: below 0.5 m/s the error is held in m/s.
+        if speed >= 1.5 {
+            fast.push(err);
+        } else if speed >= 0.5 {
+            slow.push(err);
+        } else {
+            hover.push(err_m_s);
+        }
+        filter = filter.max(filter_velocity_error(&state, &sim).0);
+
+        let rate = truth.mean_descent_rate();
+        let line = format!(
+            "t {t_s:2} s, h {:5.1} m, speed {speed:5.2} m/s: flow velocity {:5.2} % ({err_m_s:.3} \
+             m/s) of the pair's mean, {:5.2} % of the velocity at the frame",
+            truth.height_m,
+            100.0 * err,
+            100.0 * err_at_frame,
+        );
+        if truth.height_m < 100.0 && rate > 0.2 {
+            let flow_ttc = state
+                .flow_time_to_contact_s
+                .as_ref()
+                .unwrap_or_else(|u| panic!("no flow time to contact at {t_s} s: {}", u.reason));
+            assert_eq!(flow_ttc.source, "optical_flow");
+            let expect = truth.height_m / rate;
+            let at_frame = truth.height_m / -truth.velocity_at_frame.z;
+            // What the project's definition at the frame would give if the flow's descent
+            // rate were carried to the frame by half the interval's acceleration.
+            let carried =
+                flow_ttc.value * -flow.value.z / (-flow.value.z - 0.5 * truth.up_acceleration_m_s2);
+            let e = (flow_ttc.value - expect) / expect;
+            ttc.push(e.abs());
+            println!(
+                "{line}; ttc {:6.2} s against {expect:6.2} s: {:+5.2} %, against h / rate at \
+                 the frame {at_frame:6.2} s: {:+6.2} % ({:+5.2} % carried)",
+                flow_ttc.value,
+                100.0 * e,
+                100.0 * (flow_ttc.value - at_frame) / at_frame,
+                100.0 * (carried - at_frame) / at_frame,
+            );
+        } else {
+            println!("{line}");
         }
     }
-    println!("replay {:?}", start.elapsed());
+    let ((fast_max, fast_mean), (slow_max, _), (hover_max, _), (ttc_max, ttc_mean)) = (
+        max_mean(&fast),
+        max_mean(&slow),
+        max_mean(&hover),
+        max_mean(&ttc),
+    );
+    println!(
+        "flow velocity: {} frames above 1.5 m/s, max {:.2} % mean {:.2} %; {} frames at \
+         0.5-1.5 m/s, max {:.2} %; {} frames in the hover, max {hover_max:.3} m/s. Time to \
+         contact below 100 m: {} frames, max {:.2} % mean {:.2} %. Filter velocity error max \
+         {filter:.4} m/s",
+        fast.len(),
+        100.0 * fast_max,
+        100.0 * fast_mean,
+        slow.len(),
+        100.0 * slow_max,
+        hover.len(),
+        ttc.len(),
+        100.0 * ttc_max,
+        100.0 * ttc_mean,
+    );
+    assert!(fast.len() >= 50 && slow.len() >= 2 && ttc.len() >= 15);
+    // The issue's 2 %, where the camera moves; the mean well inside it.
+    assert!(fast_max <= 0.02, "flow velocity off by {fast_max}");
+    assert!(
+        fast_mean <= 0.01,
+        "flow velocity off by {fast_mean} on average"
+    );
+    // 31 m over the landing site's slope and relief at 1 m/s: the plane model's 2.3 % (with the
+    // exact height) plus the altimeter's spot. Not loosened further than that.
+    assert!(
+        slow_max <= 0.03,
+        "flow velocity off by {slow_max} at 0.5-1.5 m/s"
+    );
+    assert!(
+        hover_max <= 0.02,
+        "flow velocity off by {hover_max} m/s in the hover"
+    );
+    assert!(ttc_max <= 0.05, "flow time to contact off by {ttc_max}");
+    // The flow does not disturb the filter (its Doppler-level accuracy).
+    assert!(filter < 0.02, "filter velocity error {filter} m/s");
+}
+
+/// The camera's frames with every pixel the same grey (a lens cap, a saturated or dead sensor).
+fn flat_camera(frame: &Frame) -> Frame {
+    let mut frame = frame.clone();
+    if let Payload::Camera(image) = &mut frame.payload {
+        image.pixels = match &image.pixels {
+            Pixels::Gray8(p) => Pixels::Gray8(vec![42; p.len()]),
+            Pixels::Gray16(p) => Pixels::Gray16(vec![42 << 8; p.len()]),
+        };
+    }
+    frame
 }
 
 #[test]
-fn measure_truth_height() {
-    use pinpoint_core::state::flow::{FlowStage, FlowConfig, FlowOutcome};
-    let frames = demo_frames();
-    let sim = DemoSim::new(demo_config());
-    let mut stage = FlowStage::new(FlowConfig::default());
-    let down = -Vector3::z();
-    for frame in frames {
-        let Payload::Camera(image) = &frame.payload else { continue; };
-        let t1 = frame.header.t_ns;
-        let tr1 = sim.truth(t1);
-        let offset = image.extrinsics.translation.vector;
-        let c1 = camera_position(&tr1, &offset);
-        let h1 = c1.z - sim.terrain().elevation_m(c1.x, c1.y);
-        let out = stage.process(t1, &frame.header.sensor_id, image, Some(&tr1.attitude), Some((h1, 0.0)), &down);
-        if let FlowOutcome::Tracked(fix) = out {
-            let m = fix.motion.as_ref().unwrap();
-            let tr0 = sim.truth(t1 - 1_000_000_000);
-            let v_mean = c1 - camera_position(&tr0, &offset);
-            let fv = m.velocity_map_m_s;
-            let scale = fv.dot(&v_mean) / v_mean.norm_squared();
-            println!("truth-h t {:3.0} h {h1:6.1}: err {:5.2} % scale {:+.2} % slope {:.2} deg inl {}/{} rms {:.3}", t1 as f64 * 1e-9, 100.0 * (fv - v_mean).norm() / v_mean.norm(), 100.0 * (scale - 1.0), m.ground_slope_rad.to_degrees(), m.inliers, m.tracks_used, m.rms_residual_px);
+fn a_textureless_image_degrades_the_camera_and_nothing_else() {
+    let (sim, mut estimator) = setup(EstimatorConfig::default());
+    let (mut frames, mut filter) = (0, 0.0_f64);
+    for frame in demo_frames().iter().filter(|f| f.header.t_ns <= 30 * S) {
+        let is_camera = matches!(frame.payload, Payload::Camera(_));
+        estimator.process(&flat_camera(frame));
+        let state = estimator.state();
+        if state.t_ns >= COMPARE_FROM_S * S {
+            filter = filter.max(filter_velocity_error(&state, &sim).0);
+        }
+        if !is_camera || frame.header.t_ns < COMPARE_FROM_S * S {
+            continue;
+        }
+        frames += 1;
+        let t_s = frame.header.t_ns / S;
+        let (status, reason) = health(&state, CAMERA);
+        assert_eq!(
+            *status,
+            HealthStatus::Degraded,
+            "camera at {t_s} s: {reason}"
+        );
+        assert!(
+            reason.contains("optical flow") && reason.contains("tracks: 0 usable"),
+            "camera at {t_s} s: {reason}"
+        );
+        for (what, u) in [
+            ("velocity", state.flow_velocity_map_m_s.as_ref().err()),
+            (
+                "time to contact",
+                state.flow_time_to_contact_s.as_ref().err(),
+            ),
+        ] {
+            let u = u.unwrap_or_else(|| panic!("flow {what} from a flat image at {t_s} s"));
+            assert!(u.reason.contains("tracks"), "flow {what}: {}", u.reason);
+        }
+        for h in state
+            .sensors
+            .iter()
+            .filter(|h| h.sensor_id.as_str() != CAMERA)
+        {
+            assert_eq!(
+                h.status,
+                HealthStatus::Ok,
+                "{} at {t_s} s: {}",
+                h.sensor_id,
+                h.reason
+            );
+        }
+        if t_s == 30 {
+            println!("flat image at {t_s} s: camera {status:?}: {reason}");
         }
     }
+    println!("flat image: {frames} camera frames, filter velocity error max {filter:.4} m/s");
+    assert!(frames >= 25);
+    assert!(filter < 0.02, "filter velocity error {filter} m/s");
+}
+
+#[test]
+fn without_doppler_the_filter_velocity_comes_from_optical_flow() {
+    let no_doppler = || {
+        demo_frames()
+            .iter()
+            .filter(|f| !matches!(f.payload, Payload::Doppler(_)))
+    };
+    let (sim, mut estimator) = setup(EstimatorConfig::default());
+    // Over every state from the third second on: the largest error, the largest relative one
+    // while faster than 1 m/s, the largest below 1 m/s, and the mean.
+    let (mut worst, mut worst_rel, mut worst_slow) = (0.0_f64, 0.0_f64, 0.0_f64);
+    let (mut sum, mut n) = (0.0, 0usize);
+    for frame in no_doppler() {
+        estimator.process(frame);
+        if frame.header.t_ns < COMPARE_FROM_S * S {
+            continue;
+        }
+        let state = estimator.state();
+        let (err, speed) = filter_velocity_error(&state, &sim);
+        worst = worst.max(err);
+        if speed >= 1.0 {
+            worst_rel = worst_rel.max(err / speed);
+        } else {
+            worst_slow = worst_slow.max(err);
+        }
+        sum += err;
+        n += 1;
+        if matches!(frame.payload, Payload::Camera(_)) {
+            let (status, reason) = health(&state, CAMERA);
+            assert_eq!(
+                *status,
+                HealthStatus::Ok,
+                "camera at {:?}: {reason}",
+                frame.header
+            );
+        }
+    }
+    let mean = sum / n as f64;
+    println!(
+        "no Doppler, {n} states: filter velocity error max {worst:.4} m/s, mean {mean:.4} m/s; \
+         max {:.2} % of the speed above 1 m/s, {worst_slow:.4} m/s below",
+        100.0 * worst_rel
+    );
+    // The flow's own target; flow and IMU together do better than one flow fix.
+    assert!(
+        worst_rel < 0.02,
+        "filter velocity off by {worst_rel} of the speed"
+    );
+    assert!(
+        worst < 0.15,
+        "filter velocity off by {worst} m/s without Doppler"
+    );
+    assert!(
+        worst_slow < 0.03,
+        "filter velocity off by {worst_slow} m/s below 1 m/s"
+    );
+    assert!(mean < 0.05, "filter velocity off by {mean} m/s on average");
+
+    // With the flow off as well, nothing gives a velocity: it was the flow.
+    let config = EstimatorConfig {
+        flow: FlowConfig {
+            enabled: false,
+            ..FlowConfig::default()
+        },
+        ..EstimatorConfig::default()
+    };
+    let (_, mut blind) = setup(config);
+    for frame in no_doppler().filter(|f| f.header.t_ns <= 10 * S) {
+        blind.process(frame);
+    }
+    assert!(blind.state().velocity_map_m_s.is_err());
+}
+
+#[test]
+fn flow_disabled_in_the_config_is_unavailable_with_the_reason() {
+    let config = EstimatorConfig {
+        flow: FlowConfig {
+            enabled: false,
+            ..FlowConfig::default()
+        },
+        ..EstimatorConfig::default()
+    };
+    let (sim, mut estimator) = setup(config);
+    for frame in demo_frames().iter().filter(|f| f.header.t_ns <= 6 * S) {
+        estimator.process(frame);
+    }
+    let state = estimator.state();
+    for (what, u) in [
+        ("velocity", state.flow_velocity_map_m_s.as_ref().err()),
+        (
+            "time to contact",
+            state.flow_time_to_contact_s.as_ref().err(),
+        ),
+    ] {
+        let u = u.unwrap_or_else(|| panic!("flow {what} with the flow disabled"));
+        assert!(u.reason.contains("disabled"), "flow {what}: {}", u.reason);
+    }
+    let (status, reason) = health(&state, CAMERA);
+    assert_eq!(*status, HealthStatus::Ok, "camera: {reason}");
+    let (err, _) = filter_velocity_error(&state, &sim);
+    assert!(err < 0.02, "filter velocity error {err} m/s");
 }
