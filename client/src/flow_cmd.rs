@@ -116,10 +116,12 @@ pub fn motion_json(
             let parts = fit
                 .local_affine(centre)
                 .and_then(|a| AffineParts::from_matrix(&a));
-            let m = fit.matrix;
+            // Row-major: the transpose's column-major storage.
+            let transposed = fit.matrix.transpose();
+            let rows: Vec<&[f64]> = transposed.as_slice().chunks(3).collect();
             serde_json::json!({
                 "model": model.to_string(),
-                "matrix": [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]],
+                "matrix": rows,
                 "inliers": fit.inlier_count,
                 "tracks": matches.len(),
                 "rms_error_px": fit.rms_error_px,

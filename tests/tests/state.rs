@@ -1,7 +1,8 @@
 //! The lander state end to end: `pinpointd --demo` flies the simulated descent, its frames
 //! travel over iceoryx2 into the pipeline, and the state it serves, both a real gRPC client's
 //! `GetState` and a real iceoryx2 subscriber on its `state` topic, is compared with the
-//! simulator's ground truth at the state's own mission time.
+//! simulator's ground truth at the state's own mission time. The optical-flow velocity and time
+//! to contact (from the demo's 1 Hz camera) are there too, on gRPC, iceoryx2 and HTTP JSON.
 
 #![allow(clippy::panic)]
 
@@ -39,6 +40,13 @@ async fn demo_descent_over_shm_gives_get_state_within_the_targets() {
     })
     .await;
     within_targets(&state, "GetState");
+    flow_is_present(&state, "GetState");
+    let (status, body) = pd.get("/api/v1/state").await;
+    assert_eq!(status, 200, "{body}");
+    for field in ["flowVelocityMapMS", "flowTimeToContactS"] {
+        assert_eq!(body[field]["source"], "optical_flow", "{field} in {body}");
+    }
+    assert!(body["flowVelocityMapMS"]["value"]["z"].is_f64(), "{body}");
 
     // The same service's iceoryx2 state topic: a late subscriber gets the newest state at once
     // (history 1), then newer ones as snapshots are made.
@@ -71,10 +79,49 @@ async fn demo_descent_over_shm_gives_get_state_within_the_targets() {
         "the shm state is older than GetState's"
     );
     within_targets(second, "the iceoryx2 state topic");
+    flow_is_present(second, "the iceoryx2 state topic");
     assert_eq!(
         second.sensors.len(),
         state.sensors.len(),
         "sensor health entries"
+    );
+}
+
+/// By the settled time the camera has given several frames: the optical-flow fields are there,
+/// the flow velocity near the filter's (it is the camera's mean over the newest 1 s pair, up to
+/// 2 s older than the state), and the camera is healthy.
+fn flow_is_present(state: &v1::LanderState, via: &str) {
+    let flow = vector(&state.flow_velocity_map_m_s, "flow_velocity_map_m_s");
+    let v = vector(&state.velocity_map_m_s, "velocity_map_m_s");
+    assert!(
+        (flow - v).norm() < 0.1 * v.norm(),
+        "{via}: flow velocity {flow:?} against the filter's {v:?}"
+    );
+    let sources = [
+        state
+            .flow_velocity_map_m_s
+            .as_ref()
+            .map(|e| e.source.as_str()),
+        state
+            .flow_time_to_contact_s
+            .as_ref()
+            .map(|e| e.source.as_str()),
+    ];
+    assert_eq!(sources, [Some("optical_flow"); 2], "{via}");
+    let ttc = state
+        .flow_time_to_contact_s
+        .as_ref()
+        .map_or(0.0, |e| e.value);
+    assert!(ttc > 0.0, "{via}: flow time to contact {ttc} s");
+    let camera = state
+        .sensors
+        .iter()
+        .find(|h| h.sensor_id == "cam0")
+        .unwrap_or_else(|| panic!("{via}: no health for cam0"));
+    assert_eq!(
+        camera.status,
+        v1::SensorStatus::Ok as i32,
+        "{via}: camera {camera:?}"
     );
 }
 
