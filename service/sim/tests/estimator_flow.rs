@@ -3,23 +3,21 @@
 //! the flow has nothing to give, when Doppler is gone and when it is switched off.
 //!
 //! What the flow measures: the camera's **mean** velocity over the 1 s pair (of its optical
-//! centre, map frame) and the time to contact at the second frame as the camera's height over
-//! the pair's **mean** descent rate. The truth compared with is the same: the camera's
-//! displacement over the pair over 1 s, and its height above the ground straight below it at
-//! the second frame over the pair's mean descent rate. Against the instantaneous truth at the
-//! frame the flow lags by half the interval's acceleration, which the demo's braking makes
-//! large at the end: the velocity is then off by up to 10 % at 40 m and the time to contact by
-//! −2 % at 100 m, −6 % at 46 m, −12 % at 32 m and −36 % at 30 m (0.15 m/s descent); both
-//! figures are printed per frame.
+//! centre, map frame), compared with the camera's displacement over the pair over 1 s (against
+//! the velocity at the frame it lags by half the interval's acceleration: 7.5 % at 40 m and
+//! 16 % at 31 m under the demo's braking). The time to contact is the project's definition at
+//! the second frame: the camera's height above the ground below it over the descent rate at
+//! the frame; the estimator carries the pair's mean rate to the frame with half the interval's
+//! acceleration (without that it was off by −6 % at 46 m and −36 % at 30 m).
 //!
 //! Measured (seed 1): the flow velocity within 1.9 % of the truth mean while the camera moves
 //! faster than 1.5 m/s (51 frames, mean 0.7 %), 2.5 % at 31 m and 1 m/s: the ground under the
 //! final hover slopes by 5-8 degrees and is rough at the footprint's scale, and the local-plane
 //! model is off by 2.3 % there even when given the exact height (the camera's over the terrain
-//! straight below it); 0.009 m/s at most in the hover. The time to contact within 2.7 % (mean
-//! 1.3 %, 20 frames) below 100 m while descending faster than 0.2 m/s (below that 1 cm/s of
-//! error in the rate is more than 5 %). Doppler removed, the filter's velocity from the IMU and
-//! the flow alone stays within 0.085 m/s of the truth (1.4 % of the speed above 1 m/s,
+//! straight below it); 0.009 m/s at most in the hover. The time to contact within 2.3 % (mean
+//! 1.1 %, 19 frames) below 100 m while descending faster than 0.2 m/s at the frame (below
+//! that 1 cm/s of error in the rate is more than 5 %). Doppler removed, the filter's velocity from the IMU
+//! and the flow alone stays within 0.085 m/s of the truth (1.4 % of the speed above 1 m/s,
 //! 0.022 m/s below, mean 0.027 m/s).
 //!
 //! The camera's frames are rendered once for the whole file (about 2 s) and replayed through
@@ -173,27 +171,23 @@ fn flow_velocity_and_time_to_contact_follow_the_truth_over_the_demo_descent() {
             100.0 * err,
             100.0 * err_at_frame,
         );
-        if truth.height_m < 100.0 && rate > 0.2 {
+        let rate_at_frame = -truth.velocity_at_frame.z;
+        if truth.height_m < 100.0 && rate_at_frame > 0.2 {
             let flow_ttc = state
                 .flow_time_to_contact_s
                 .as_ref()
                 .unwrap_or_else(|u| panic!("no flow time to contact at {t_s} s: {}", u.reason));
             assert_eq!(flow_ttc.source, "optical_flow");
-            let expect = truth.height_m / rate;
-            let at_frame = truth.height_m / -truth.velocity_at_frame.z;
-            // What the project's definition at the frame would give if the flow's descent
-            // rate were carried to the frame by half the interval's acceleration.
-            let carried =
-                flow_ttc.value * -flow.value.z / (-flow.value.z - 0.5 * truth.up_acceleration_m_s2);
+            // The project's definition at the frame: height over the descent rate there.
+            let expect = truth.height_m / rate_at_frame;
             let e = (flow_ttc.value - expect) / expect;
             ttc.push(e.abs());
             println!(
-                "{line}; ttc {:6.2} s against {expect:6.2} s: {:+5.2} %, against h / rate at \
-                 the frame {at_frame:6.2} s: {:+6.2} % ({:+5.2} % carried)",
+                "{line}; ttc {:6.2} s against h / rate at the frame {expect:6.2} s: {:+5.2} % \
+                 (h / the pair's mean rate {:6.2} s)",
                 flow_ttc.value,
                 100.0 * e,
-                100.0 * (flow_ttc.value - at_frame) / at_frame,
-                100.0 * (carried - at_frame) / at_frame,
+                truth.height_m / rate,
             );
         } else {
             println!("{line}");

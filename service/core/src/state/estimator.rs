@@ -493,6 +493,22 @@ impl StateEstimator {
             &acceleration,
             fix.dt_s,
         );
+        // The flow's time to contact divides by the pair's mean descent rate; under braking
+        // that trails the rate at the frame by half the interval's acceleration.
+        let mean_down = motion.velocity_map_m_s.dot(&down);
+        let end_down = mean_down + acceleration.dot(&down) * 0.5 * fix.dt_s;
+        let min_rate = self.config.flow.ego.min_descent_rate_m_s;
+        let at_frame = match motion.time_to_contact_s {
+            Some((ttc, sigma)) if mean_down > min_rate && end_down > min_rate => {
+                let k = mean_down / end_down;
+                Ok((ttc * k, sigma * k))
+            }
+            _ => Err(format!(
+                "not descending at the camera frame: descent rate {end_down:.3} m/s is at or \
+                 below {min_rate} m/s"
+            )),
+        };
+        self.flow.set_time_to_contact_at_frame(at_frame);
         let (v_body, cov_body) =
             flow::to_body(&velocity_map, &motion.velocity_covariance_m2_s2, &q);
         match self.nav.update_velocity_body(&v_body, &cov_body, &q) {
@@ -779,14 +795,26 @@ impl StateEstimator {
                 "no height above the ground at the first frame: the flow velocity is not metric",
             ))
         };
-        let ttc = match (motion.time_to_contact_s, &motion.ttc_unavailable) {
-            (Some((value, sigma)), _) => Ok(ScalarEstimate {
-                value,
-                sigma: Some(sigma),
+        let ttc = match (
+            &fix.time_to_contact_at_frame,
+            motion.time_to_contact_s,
+            &motion.ttc_unavailable,
+        ) {
+            (Some(Ok((value, sigma))), _, _) => Ok(ScalarEstimate {
+                value: *value,
+                sigma: Some(*sigma),
                 source: "optical_flow",
             }),
-            (None, Some(why)) => Err(Unavailable::new(why.clone())),
-            (None, None) => Err(Unavailable::new("no time to contact from optical flow")),
+            (Some(Err(why)), _, _) => Err(Unavailable::new(why.clone())),
+            // No metric velocity or acceleration to carry the rate to the frame: the pair's
+            // mean rate, which is said in the source.
+            (None, Some((value, sigma)), _) => Ok(ScalarEstimate {
+                value,
+                sigma: Some(sigma),
+                source: "optical_flow_mean_rate",
+            }),
+            (None, None, Some(why)) => Err(Unavailable::new(why.clone())),
+            (None, None, None) => Err(Unavailable::new("no time to contact from optical flow")),
         };
         (velocity, ttc)
     }

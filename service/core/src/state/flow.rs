@@ -70,6 +70,10 @@ pub struct FlowFix {
     pub motion: Result<SurfaceMotion, String>,
     /// Whether the velocity is metric (a height was known at the first frame).
     pub has_height: bool,
+    /// The time to contact at the second frame with the pair's mean descent rate carried to
+    /// it (half the interval's acceleration), when the estimator could (a metric velocity and
+    /// an acceleration), or why there is none; `None` when not tried.
+    pub time_to_contact_at_frame: Option<Result<(f64, f64), String>>,
 }
 
 /// The previous frame of the camera being tracked.
@@ -120,6 +124,14 @@ impl FlowStage {
     /// The newest pair's result.
     pub fn latest(&self) -> Option<&FlowFix> {
         self.latest.as_ref()
+    }
+
+    /// Records the newest pair's time to contact at its second frame (see
+    /// [`FlowFix::time_to_contact_at_frame`]).
+    pub fn set_time_to_contact_at_frame(&mut self, value: Result<(f64, f64), String>) {
+        if let Some(fix) = self.latest.as_mut() {
+            fix.time_to_contact_at_frame = Some(value);
+        }
     }
 
     /// Takes one camera frame at `t_ns`. `body_to_map` is the attitude at that time (None
@@ -225,6 +237,7 @@ impl FlowStage {
             tracked,
             motion,
             has_height: previous.height.is_some(),
+            time_to_contact_at_frame: None,
         };
         self.latest = Some(fix.clone());
         FlowOutcome::Tracked(Box::new(fix))

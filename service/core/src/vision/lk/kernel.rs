@@ -162,14 +162,13 @@ pub(super) fn sample_previous(
     let (window, lw, ew) = (scratch.window, scratch.lanes_width, scratch.extended_width);
     let at = place(level, x, y, window + 2, ew)?;
     let stride = level.stride();
+    // Only the window's own columns and one each side are sampled; the rest of each row keeps
+    // what it held (finite), and reaches only the masked columns past the window.
+    let sampled = round_up_lanes(window + 2);
     for r in 0..window + 2 {
-        let (a, b) = source_rows(level.image(), at.base + r * stride, stride, ew);
-        bilinear_row(
-            a,
-            b,
-            at.weights,
-            &mut scratch.extended[r * ew..(r + 1) * ew],
-        );
+        let (a, b) = source_rows(level.image(), at.base + r * stride, stride, sampled);
+        let row = r * ew;
+        bilinear_row(a, b, at.weights, &mut scratch.extended[row..row + sampled]);
     }
     // Which window columns and rows sample inside the image.
     let half = (window as f32 - 1.0) * 0.5;
