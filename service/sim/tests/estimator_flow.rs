@@ -92,8 +92,6 @@ struct PairTruth {
     velocity_at_frame: Vector3<f64>,
     /// The camera's height above the ground straight below it at the second frame, m.
     height_m: f64,
-    /// Upward acceleration at the second frame, m/s².
-    up_acceleration_m_s2: f64,
 }
 
 impl PairTruth {
@@ -108,7 +106,6 @@ impl PairTruth {
             mean_velocity: c1 - c0,
             velocity_at_frame: truth.velocity_map_m_s,
             height_m: c1.z - sim.terrain().elevation_m(c1.x, c1.y),
-            up_acceleration_m_s2: truth.acceleration_map_m_s2.z,
         }
     }
 
