@@ -260,10 +260,16 @@ fn flow_writes_a_clean_tracks_csv_on_the_sim_pair() {
     // whose translation at the centre is the mean flow's.
     let m = &v["motion"];
     assert_eq!(m["model"], "homography", "{m}");
-    assert!(m["inliers"].as_u64().unwrap() * 10 >= tracked as u64 * 9, "{m}");
+    assert!(
+        m["inliers"].as_u64().unwrap() * 10 >= tracked as u64 * 9,
+        "{m}"
+    );
     assert!(f64_of(m, "rms_error_px") < 0.2, "{m}");
     let tu = m["at_centre"]["translation_px"][0].as_f64().unwrap();
-    assert!((tu - mean_u).abs() < 0.5, "centre translation {tu} against mean u {mean_u}");
+    assert!(
+        (tu - mean_u).abs() < 0.5,
+        "centre translation {tu} against mean u {mean_u}"
+    );
 }
 
 #[test]
