@@ -24,6 +24,10 @@ tracker's own tracked points, `common_*` over the points both tracked. `speed_ra
 opencv_ms / pinpoint_ms (above 1: ours is faster); both times include building the two
 pyramids.
 
+Ours weighs its window's pixels by a Gaussian about the centre (`--window-sigma`, a fraction
+of the window's side, default 0.4 as `pinpoint flow`); `--window-sigma 0` weighs them equally,
+as OpenCV does: the like-for-like algorithm.
+
 With `--fb-px F` (default 1.0; 0 skips it) ours runs a second time with its forward-backward
 check (`pinpoint eval flow --fb-px F`): tracks that do not come back within F px are lost.
 `pinpoint_fb_epe_mean_px` and `pinpoint_fb_tracked_fraction` are that run's, over its own
@@ -181,7 +185,7 @@ def compare(args, name, f0, f1, gt):
         cmd = [args.pinpoint, "eval", "flow", f0, f1, gt, "--grid", str(args.grid),
                "--window", str(args.window), "--levels", str(args.levels),
                "--iterations", str(args.iterations), "--out", csv_path,
-               "--repeat", str(args.runs), "--json"]
+               "--repeat", str(args.runs), "--window-sigma", str(args.window_sigma), "--json"]
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
             print(f"compare_flow_opencv.py: {' '.join(cmd)} failed: {done.stderr.strip()}",
@@ -244,6 +248,9 @@ def main():
     parser.add_argument("--levels", type=int, default=4)
     parser.add_argument("--iterations", type=int, default=30)
     parser.add_argument("--runs", type=int, default=11, help="timed runs of each, median")
+    parser.add_argument("--window-sigma", type=float, default=0.4,
+                        help="our window weights' sigma as a fraction of the window "
+                             "(0: equal weights, as OpenCV)")
     parser.add_argument("--fb-px", type=float, default=1.0,
                         help="also run ours with this forward-backward check (0: do not)")
     parser.add_argument("--points", help="CSV with x,y columns: run OpenCV alone on these "
@@ -299,6 +306,7 @@ def main():
         "median_speed_ratio": statistics.median(r["speed_ratio"] for r in results)
         if results else None,
         "window": args.window, "levels": args.levels, "grid": args.grid,
+        "window_sigma": args.window_sigma,
     }))
 
 

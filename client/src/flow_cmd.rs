@@ -34,6 +34,10 @@ pub struct TrackerArgs {
     /// Forward-backward check: lose tracks that come back farther than this, pixels.
     #[arg(long)]
     pub fb_px: Option<f32>,
+    /// Window pixel weights: a Gaussian about the centre with this sigma as a fraction of the
+    /// window's side; 0 weighs every pixel the same (OpenCV's and the seed paper's).
+    #[arg(long, default_value_t = 0.4)]
+    pub window_sigma: f32,
     /// Build the pyramids and track this many times; the times reported are the medians.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub repeat: u32,
@@ -46,6 +50,7 @@ impl TrackerArgs {
             levels: self.levels,
             max_iterations: self.iterations,
             forward_backward_px: self.fb_px,
+            window_sigma_fraction: self.window_sigma,
             ..LkParams::default()
         }
     }

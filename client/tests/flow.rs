@@ -165,16 +165,24 @@ fn eval_middlebury(name: &str, max_epe_px: f64) {
     assert!(fraction > 0.95, "{name}: tracked_fraction {fraction}");
 }
 
+// OpenCV's calcOpticalFlowPyrLK on the same points (21 x 21, 4 levels): Dimetrodon 0.190 px,
+// RubberWhale 0.297 px, Urban2 1.709 px (scripts/compare_flow_opencv.py, BENCHMARKS.md). Ours
+// with equal window weights, the same algorithm, gives 0.190, 0.297 and 1.719; the default
+// centre-weighted window 0.185, 0.291 and 1.43, so these bounds fail without it.
+
 #[test]
-fn middlebury_dimetrodon_is_as_accurate_as_opencv() {
-    // OpenCV's calcOpticalFlowPyrLK on the same points: 0.19 px.
-    eval_middlebury("Dimetrodon", 0.22);
+fn middlebury_dimetrodon_is_more_accurate_than_opencv() {
+    eval_middlebury("Dimetrodon", 0.188);
 }
 
 #[test]
-fn middlebury_rubberwhale_is_as_accurate_as_opencv() {
-    // OpenCV: 0.30 px.
-    eval_middlebury("RubberWhale", 0.33);
+fn middlebury_rubberwhale_is_more_accurate_than_opencv() {
+    eval_middlebury("RubberWhale", 0.295);
+}
+
+#[test]
+fn middlebury_urban2_is_more_accurate_than_opencv() {
+    eval_middlebury("Urban2", 1.6);
 }
 
 #[test]
@@ -463,15 +471,19 @@ fn tracks_leaving_the_image_are_lost() {
         inside.len()
     );
 
-    // With the forward-backward check every kept track is right.
+    // With the forward-backward check every kept track is right: 30 px; in the strip on the
+    // left that did not move, whose content frame1 shows twice (in place and 30 px on), 0 or
+    // 30 px; windows across the strip's edge see both motions and are not judged.
     let (v, rows) = track(&["--fb-px", "0.5"]);
     for r in &rows {
         if r[4] == 1.0 {
             assert!(!leaves(r[0]), "kept a point that left the image: {r:?}");
-            assert!(
-                (r[2] - SHIFT as f64).abs() < 0.5 && r[3].abs() < 0.5,
-                "{r:?}"
-            );
+            let shifted = (r[2] - SHIFT as f64).abs() < 0.5 && r[3].abs() < 0.5;
+            if r[0] + 10.0 < SHIFT as f64 {
+                assert!(shifted || (r[2].abs() < 0.5 && r[3].abs() < 0.5), "{r:?}");
+            } else if r[0] - 10.0 > SHIFT as f64 {
+                assert!(shifted, "{r:?}");
+            }
         }
     }
     assert!(f64_of(&v, "tracked_fraction") > 0.7, "{v}");

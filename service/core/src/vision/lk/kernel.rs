@@ -28,6 +28,11 @@ pub(super) struct Scratch {
     pub(super) grad_y: Vec<f32>,
     /// 1 for the window's columns, 0 for the padding after them.
     pub(super) column_mask: Vec<f32>,
+    /// The window's pixel weights, `window` rows of `lanes_width` (the padding's are
+    /// irrelevant: it has no gradient).
+    pub(super) weights: Vec<f32>,
+    /// Their sum over the window: its effective number of pixels.
+    pub(super) weight_sum: f32,
     /// One row of the next image's window.
     pub(super) next: Vec<f32>,
     /// 1 for the window's own columns, 0 for the padding after them.
@@ -35,9 +40,19 @@ pub(super) struct Scratch {
 }
 
 impl Scratch {
-    pub(super) fn new(window: usize) -> Self {
+    pub(super) fn new(window: usize, sigma_px: f32) -> Self {
         let lanes_width = round_up_lanes(window);
         let n = lanes_width * window;
+        // Separable weights: a Gaussian of `sigma_px` about the window's centre, or 1.
+        let half = (window as f32 - 1.0) * 0.5;
+        let weight = |i: usize| {
+            if sigma_px > 0.0 {
+                (-(i as f32 - half).powi(2) / (2.0 * sigma_px * sigma_px)).exp()
+            } else {
+                1.0
+            }
+        };
+        let weight_sum: f32 = (0..window).map(weight).sum::<f32>().powi(2);
         let extended_width = lanes_width + LANES;
         Scratch {
             window,
@@ -47,6 +62,10 @@ impl Scratch {
             image: vec![0.0; n],
             grad_x: vec![0.0; n],
             grad_y: vec![0.0; n],
+            weight_sum,
+            weights: (0..window * lanes_width)
+                .map(|k| weight(k / lanes_width) * weight(k % lanes_width))
+                .collect(),
             column_mask: (0..lanes_width)
                 .map(|c| if c < window { 1.0 } else { 0.0 })
                 .collect(),
@@ -205,7 +224,9 @@ pub(super) fn sample_previous(
             .zip(gx_row.chunks_exact_mut(LANES))
             .zip(gy_row.chunks_exact_mut(LANES))
             .zip(scratch.column_mask.chunks_exact(LANES));
+        let wrow = &scratch.weights[r * lw..(r + 1) * lw];
         for (k, (((i_out, gx_out), gy_out), mask)) in columns.enumerate() {
+            let wl = lanes(&wrow[k * LANES..(k + 1) * LANES]);
             let c = k * LANES;
             let (a0, a1, a2) = (
                 lanes(&e0[c..c + LANES]),
@@ -229,9 +250,11 @@ pub(super) fn sample_previous(
                 let m = mask[l] * row_weight;
                 gx[l] = m * (3.0 * (a2[l] + c2[l] - a0[l] - c0[l]) + 10.0 * (b2[l] - b0[l]));
                 gy[l] = m * (3.0 * (c0[l] + c2[l] - a0[l] - a2[l]) + 10.0 * (c1[l] - a1[l]));
-                g[0][l] += gx[l] * gx[l];
-                g[1][l] += gx[l] * gy[l];
-                g[2][l] += gy[l] * gy[l];
+                g[0][l] += gx[l] * gx[l] * wl[l];
+                g[1][l] += gx[l] * gy[l] * wl[l];
+                g[2][l] += gy[l] * gy[l] * wl[l];
+                gx[l] *= wl[l];
+                gy[l] *= wl[l];
             }
             i_out.copy_from_slice(&iv);
             gx_out.copy_from_slice(&gx);
