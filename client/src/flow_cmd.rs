@@ -143,7 +143,9 @@ pub fn motion_json(
 /// `pinpoint eval flow` arguments.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalFlowArgs {
+    /// The first frame, a grey (or colour, read as luma) PNG.
     pub frame0: PathBuf,
+    /// The second frame, the same size.
     pub frame1: PathBuf,
     /// Ground truth from frame0 to frame1, Middlebury `.flo` (components above 1e9 unknown).
     pub truth: PathBuf,
