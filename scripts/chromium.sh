@@ -55,8 +55,11 @@ if ! apt-cache show chromium-driver > /dev/null 2>&1; then
         exit 1
     fi
 fi
-if ! "${sudo[@]}" apt-get install -y -qq --no-install-recommends "${packages[@]}" > /dev/null; then
-    echo "chromium.sh: 'apt-get install -y ${packages[*]}' failed (try it by hand to see why)" >&2
+log="$(mktemp)"
+trap 'rm -f "$log"' EXIT
+if ! "${sudo[@]}" apt-get install -y -qq --no-install-recommends "${packages[@]}" > "$log" 2>&1; then
+    cat "$log" >&2
+    echo "chromium.sh: 'apt-get install -y ${packages[*]}' failed (see above)" >&2
     exit 1
 fi
 if ! version="$(/usr/bin/chromium --version 2>/dev/null)" \

@@ -4,6 +4,7 @@
 //! - [`GrpcPublisher`]: send frames over the gRPC `Ingest` service.
 //! - [`ShmPublisher`]: send frames over iceoryx2 shared memory, as the acquisition processes do.
 //! - [`ShmStateSubscriber`]: receive the lander state over iceoryx2 shared memory.
+//! - [`ShmSitesSubscriber`]: receive the ranked landing sites over iceoryx2 shared memory.
 //! - [`simulate`]: fly a simulated descent into any of those (or a JSON-lines or MCAP file).
 //! - [`mcap_log`]: sensor frames in an MCAP file (written by `simulate`, read by `publish`).
 //!
@@ -25,6 +26,7 @@ pub mod plan_cmd;
 pub mod render;
 pub mod render_flow;
 mod shm_publisher;
+mod shm_sites;
 mod shm_state;
 pub mod simulate;
 pub mod slope_cmd;
@@ -32,4 +34,7 @@ pub mod slope_cmd;
 pub use error::ClientError;
 pub use grpc::{DEFAULT_SERVER, GrpcPublisher, PerceptionClient};
 pub use shm_publisher::{ShmPublishError, ShmPublisher};
+pub use shm_sites::{
+    RankedSites, ShmSitesError, ShmSitesSubscriber, SiteDetail, SiteEgress, SitesUpdate,
+};
 pub use shm_state::{ShmStateError, ShmStateSubscriber};

@@ -7,7 +7,8 @@
 //! images and camera pixels are slices behind a fixed header, written in place by the publisher.
 //!
 //! pinpointd publishes the lander state the other way, on `<prefix>/pinpoint/v1/state`
-//! ([`ShmLanderState`], [`open_state`]), after every snapshot.
+//! ([`ShmLanderState`], [`open_state`]), after every snapshot; and the ranked landing sites on
+//! `<prefix>/pinpoint/v1/sites` ([`ShmLandingSites`], [`open_sites`]) when they change.
 //!
 //! Publishers also ring the event service `<prefix>/pinpoint/v1/notify` after each send, so a
 //! subscriber can sleep until there is data instead of polling.
@@ -397,6 +398,128 @@ pub const STATE_TOPIC: &str = "state";
 /// States a state subscriber holds; a late subscriber receives the newest one at once.
 pub const STATE_SUBSCRIBER_BUFFER: usize = 8;
 
+/// Bits of [`ShmLandingSite::flags`].
+pub mod site_flags {
+    /// The rover egress was checked for this site (`egress_length_m`, `egress_reach_m` and
+    /// [`EGRESS_FEASIBLE`] mean something). Without it the egress check is off.
+    pub const EGRESS_CHECKED: u32 = 1;
+    /// The checked egress reaches the required distance.
+    pub const EGRESS_FEASIBLE: u32 = 2;
+    /// `solar_power` is present (a sun is configured).
+    pub const HAS_SOLAR_POWER: u32 = 4;
+}
+
+/// One ranked landing site on the sites topic: the fields of the protobuf `LandingSite`, then
+/// what the hazard assessment knows of it beyond those. 128 bytes.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmLandingSite")]
+pub struct ShmLandingSite {
+    /// Map frame: east, north, and the resting plane's height under the centre, m.
+    pub position_map_m: ShmVec3,
+    pub score: f64,
+    /// Resting tilt on the legs at `yaw_rad`.
+    pub slope_rad: f64,
+    /// RMS roughness over the footprint, m.
+    pub roughness_m: f64,
+    /// Recommended yaw at touchdown, radians from east toward north.
+    pub yaw_rad: f64,
+    /// Length of the rover egress path, m (0 when the egress check is off).
+    pub egress_length_m: f64,
+    /// Straight-line distance from the site to the egress path's end, m.
+    pub egress_reach_m: f64,
+    /// Body clearance over the resting plane, m.
+    pub clearance_m: f64,
+    /// Distance to the nearest hazard cell, m.
+    pub hazard_distance_m: f64,
+    pub leg_strain: f64,
+    /// Safety probability, 0 to 1.
+    pub safety: f64,
+    /// Mean panel power per unit of sunlight at the yaw (with [`site_flags::HAS_SOLAR_POWER`]).
+    pub solar_power: f64,
+    /// The centre cell on the assessed map.
+    pub row: u32,
+    pub col: u32,
+    /// [`site_flags`].
+    pub flags: u32,
+    pub _reserved: u32,
+}
+
+/// Sites the sites topic carries; an assessment that ranked more carries the best ones and
+/// says so in `sites_truncated`.
+pub const MAX_SHM_SITES: usize = 8;
+
+/// Waypoints of the best site's egress path the sites topic carries; a longer path carries
+/// its first ones and says so in `waypoints_truncated` (the whole path: `GetEgressPath`).
+pub const MAX_SHM_EGRESS_WAYPOINTS: usize = 128;
+
+/// The best site's rover egress path, as the protobuf `EgressPath`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmEgressPath")]
+pub struct ShmEgressPath {
+    /// Length of the whole path, m.
+    pub length_m: f64,
+    /// Straight-line distance from the site to the path's end, m.
+    pub reach_m: f64,
+    /// Entries of `waypoints_map_m` in use.
+    pub waypoint_count: u32,
+    /// Waypoints of the whole path (more than `waypoint_count` when truncated).
+    pub waypoint_total: u32,
+    /// 1 when the path had more than [`MAX_SHM_EGRESS_WAYPOINTS`] waypoints.
+    pub waypoints_truncated: u32,
+    pub _reserved: u32,
+    /// East, north, and the DEM's height at the waypoint (NaN off the map), m.
+    pub waypoints_map_m: [ShmVec3; MAX_SHM_EGRESS_WAYPOINTS],
+}
+
+impl Default for ShmEgressPath {
+    fn default() -> Self {
+        ShmEgressPath {
+            length_m: 0.0,
+            reach_m: 0.0,
+            waypoint_count: 0,
+            waypoint_total: 0,
+            waypoints_truncated: 0,
+            _reserved: 0,
+            waypoints_map_m: [[0.0; 3]; MAX_SHM_EGRESS_WAYPOINTS],
+        }
+    }
+}
+
+/// The payload of the `sites` topic that pinpointd publishes when the landing-site answer
+/// changes (with [`ShmHeader`]: `t_ns` the snapshot's mission time, `seq` the snapshot number,
+/// sensor id `pinpointd`). Either ranked sites as `GetLandingSite` answers them, with the best
+/// one's egress path as `GetEgressPath(0)` answers it, or the reason there are none (the text
+/// `GetLandingSite`'s UNAVAILABLE carries).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("pinpoint.v1.ShmLandingSites")]
+pub struct ShmLandingSites {
+    /// Mission time of the newest data of the assessed map (`LandingSites.t_ns`); 0 when
+    /// unavailable.
+    pub map_t_ns: u64,
+    /// 1: `sites` holds at least one site; 0: `reason` says why there is none.
+    pub available: u32,
+    /// Entries of `sites` in use.
+    pub site_count: u32,
+    /// 1 when the assessment ranked more than [`MAX_SHM_SITES`] sites.
+    pub sites_truncated: u32,
+    /// 1 when `egress_path` is the best site's path; 0 when the egress check is off.
+    pub has_egress_path: u32,
+    /// Why there are no sites (empty when available).
+    pub reason: ShmText,
+    /// Best first.
+    pub sites: [ShmLandingSite; MAX_SHM_SITES],
+    pub egress_path: ShmEgressPath,
+}
+
+/// The name of the landing sites topic (an output: pinpointd publishes, guidance subscribes).
+pub const SITES_TOPIC: &str = "sites";
+
+/// Site answers a sites subscriber holds; a late subscriber receives the newest one at once.
+pub const SITES_SUBSCRIBER_BUFFER: usize = 4;
+
 /// The topics of the contract.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Topic {
@@ -555,6 +678,28 @@ pub fn open_state(node: &Node<ipc::Service>, prefix: &str) -> Result<StateServic
         .enable_safe_overflow(true)
         .history_size(1)
         .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .open_or_create()
+        .map_err(|e| ShmError::Service {
+            name,
+            detail: format!("{e:?}"),
+        })
+}
+
+/// Port factory of the sites topic.
+pub type SitesService = publish_subscribe::PortFactory<ipc::Service, ShmLandingSites, ShmHeader>;
+
+/// Opens (or creates) the landing sites topic. History 1: sites are published only when the
+/// answer changes, so a subscriber that connects late gets the current answer at once.
+pub fn open_sites(node: &Node<ipc::Service>, prefix: &str) -> Result<SitesService, ShmError> {
+    let name = service_name(prefix, SITES_TOPIC);
+    node.service_builder(&parse_name(&name)?)
+        .publish_subscribe::<ShmLandingSites>()
+        .user_header::<ShmHeader>()
+        .enable_safe_overflow(true)
+        .history_size(1)
+        .subscriber_max_buffer_size(SITES_SUBSCRIBER_BUFFER)
         .max_publishers(MAX_PUBLISHERS)
         .max_subscribers(MAX_SUBSCRIBERS)
         .open_or_create()

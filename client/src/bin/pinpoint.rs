@@ -6,7 +6,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 
 use pinpoint_client::{
-    DEFAULT_SERVER, GrpcPublisher, PerceptionClient, ShmPublisher, ShmStateSubscriber,
+    DEFAULT_SERVER, GrpcPublisher, PerceptionClient, ShmPublisher, ShmSitesSubscriber,
+    ShmStateSubscriber,
 };
 use pinpoint_proto::{json, v1};
 
@@ -356,13 +357,23 @@ enum Command {
     /// Landing sites. With --dem: from a DEM GeoTIFF band, offline: safe cells ranked by
     /// score, checked exactly at every allowed yaw, each with a rover egress of --egress-m
     /// checked in rank order; prints JSON, and with no feasible site `sites` is empty and
-    /// `reasons` says why. Without --dem: the ranked sites of a running pinpointd.
+    /// `reasons` says why. Without --dem: the ranked sites of a running pinpointd, over gRPC
+    /// GetLandingSite, or from its iceoryx2 sites topic on the same host (--via shm).
     Site {
         #[command(flatten)]
         server: ServerArgs,
-        /// How many sites.
+        /// How many sites (--via shm: at most the 8 the topic carries).
         #[arg(long, default_value_t = 5)]
         top_k: u32,
+        /// Without --dem: grpc (GetLandingSite) or shm (the <prefix>/pinpoint/v1/sites topic).
+        #[arg(long, value_enum, default_value = "grpc")]
+        via: Via,
+        /// iceoryx2 service-name prefix (with --via shm); must match pinpointd's ingest.shm_prefix.
+        #[arg(long, default_value = "", env = "PINPOINT_SHM_PREFIX")]
+        prefix: String,
+        /// With --via shm: how long to wait for the answer before giving up, seconds.
+        #[arg(long, default_value_t = 5.0)]
+        wait_s: f64,
         #[command(flatten)]
         offline: pinpoint_client::hazard_cmd::SiteArgs,
     },
@@ -464,6 +475,72 @@ fn watch_shm(
         if let Some(p) = period {
             std::thread::sleep(p);
         }
+    }
+}
+
+/// `site --via shm`: the current answer of the sites topic (the topic keeps the newest one).
+fn site_shm(prefix: &str, json_out: bool, top_k: u32, wait_s: f64) -> Result<(), Failure> {
+    if !(wait_s.is_finite() && wait_s > 0.0) {
+        return Err(fail(
+            2,
+            format!("--wait-s must be a positive number, got {wait_s}"),
+        ));
+    }
+    let subscriber = ShmSitesSubscriber::new(prefix).map_err(|e| fail(3, e.to_string()))?;
+    let Some(update) = subscriber
+        .next(std::time::Duration::from_secs_f64(wait_s))
+        .map_err(|e| fail(1, e.to_string()))?
+    else {
+        return Err(fail(
+            3,
+            format!(
+                "no sites on iceoryx2 service {:?} within {wait_s} s (is pinpointd running \
+                 with pipeline.shm_sites_topic and the same --prefix?)",
+                subscriber.name()
+            ),
+        ));
+    };
+    let mut ranked = update.answer.map_err(|reason| {
+        fail(
+            1,
+            format!(
+                "sites unavailable (snapshot {}): {reason}",
+                update.snapshot_seq
+            ),
+        )
+    })?;
+    ranked.sites.sites.truncate(top_k.max(1) as usize);
+    if json_out {
+        return print_json("pinpoint.v1.LandingSites", &ranked.sites);
+    }
+    print_sites(&ranked.sites);
+    if let Some(p) = &ranked.egress_path {
+        println!(
+            "egress of #0: {:.1} m, reach {:.1} m, {} waypoints{}",
+            p.length_m,
+            p.reach_m,
+            ranked.egress_waypoints_total,
+            if ranked.egress_truncated() {
+                format!(" (the topic carries the first {})", p.waypoints_map_m.len())
+            } else {
+                String::new()
+            }
+        );
+    }
+    Ok(())
+}
+
+fn print_sites(sites: &v1::LandingSites) {
+    for (rank, s) in sites.sites.iter().enumerate() {
+        println!(
+            "#{rank} at {} score {:.3} slope {:.2} deg roughness {:.2} m yaw {:.1} deg egress {:.0} m",
+            fmt_vec(&s.position_map_m),
+            s.score,
+            s.slope_rad.to_degrees(),
+            s.roughness_m,
+            s.yaw_rad.to_degrees(),
+            s.egress_length_m
+        );
     }
 }
 
@@ -1007,6 +1084,14 @@ async fn run(cli: Cli) -> Result<(), Failure> {
                 .map_err(|e| fail(2, e))?;
             println!("{answer}");
         }
+        Command::Site {
+            server,
+            top_k,
+            via: Via::Shm,
+            prefix,
+            wait_s,
+            ..
+        } => site_shm(&prefix, server.json, top_k, wait_s)?,
         Command::Site { server, top_k, .. } => {
             let sites = PerceptionClient::connect(&server.server)
                 .await?
@@ -1015,17 +1100,7 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             if server.json {
                 print_json("pinpoint.v1.LandingSites", &sites)?;
             } else {
-                for (rank, s) in sites.sites.iter().enumerate() {
-                    println!(
-                        "#{rank} at {} score {:.3} slope {:.2} deg roughness {:.2} m yaw {:.1} deg egress {:.0} m",
-                        fmt_vec(&s.position_map_m),
-                        s.score,
-                        s.slope_rad.to_degrees(),
-                        s.roughness_m,
-                        s.yaw_rad.to_degrees(),
-                        s.egress_length_m
-                    );
-                }
+                print_sites(&sites);
             }
         }
         Command::Watch {

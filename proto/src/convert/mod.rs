@@ -9,6 +9,7 @@
 //!   time going backwards), in front of both;
 //! - [`outputs`]: domain results (state, maps) -> protobuf messages;
 //! - [`shm_state`]: the lander state <-> the iceoryx2 state topic's payload;
+//! - [`shm_sites`]: the ranked landing sites <-> the iceoryx2 sites topic's payload;
 //! - [`to_wire`]: domain frames -> protobuf frames, for publishers;
 //! - [`check`]: the field checks the others share (finite, unit, in range).
 
@@ -18,6 +19,7 @@ mod error;
 pub mod from_shm;
 pub mod gate;
 pub mod outputs;
+pub mod shm_sites;
 pub mod shm_state;
 pub mod to_wire;
 pub mod wire;

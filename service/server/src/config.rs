@@ -58,6 +58,10 @@ pub struct PipelineConfig {
     /// Publish each snapshot's lander state on the iceoryx2 topic
     /// `<ingest.shm_prefix>/pinpoint/v1/state`.
     pub shm_state_topic: bool,
+    /// Publish the landing-site answer (ranked sites with the best one's egress path, or why
+    /// there is none) on the iceoryx2 topic `<ingest.shm_prefix>/pinpoint/v1/sites`, each
+    /// time it changes.
+    pub shm_sites_topic: bool,
 }
 
 /// Sensor noise and the sun, for the state estimator (the filters' IMU models are those of
@@ -328,6 +332,7 @@ impl Default for PipelineConfig {
         PipelineConfig {
             snapshot_max_rate_hz: 50.0,
             shm_state_topic: true,
+            shm_sites_topic: true,
         }
     }
 }

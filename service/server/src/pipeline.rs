@@ -1,6 +1,7 @@
 //! The pipeline thread: drains the ingest queues in time order, feeds the stage owners and
 //! publishes an `Arc<Snapshot>` on a watch channel, at most `snapshot_max_rate_hz` times a
-//! second (and, when configured, the snapshot's state on the iceoryx2 state topic).
+//! second (and, when configured, the snapshot's state on the iceoryx2 state topic and, when
+//! it changes, the landing-site answer on the sites topic).
 //!
 //! Stages in this build: [`StateEstimator`] (attitude and navigation filters, Doppler, altimeter,
 //! gravity, slope and time to contact, with sensor health) and the rolling DEM ([`RollingDem`]:
@@ -24,6 +25,7 @@ use pinpoint_core::terrain::cell_mean::Dem;
 use pinpoint_core::terrain::registration::{lidar_points_map, nominal_full_scale_dn};
 use pinpoint_core::terrain::rolling::{RollingDem, RollingError};
 
+use crate::api::shm_sites::ShmSitesPublisher;
 use crate::api::shm_state::ShmStatePublisher;
 use crate::config::{Config, ConfigError};
 use crate::fusion::{FusionOutcome, FusionWorker, HazardJob};
@@ -320,6 +322,16 @@ impl Stages {
     }
 }
 
+/// The iceoryx2 out-topics the pipeline thread publishes, under `prefix`.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ShmOutputs {
+    pub prefix: String,
+    /// `<prefix>/pinpoint/v1/state`: each snapshot's lander state.
+    pub state: bool,
+    /// `<prefix>/pinpoint/v1/sites`: the landing-site answer, when it changes.
+    pub sites: bool,
+}
+
 /// The running pipeline thread.
 #[derive(Debug)]
 pub struct Pipeline {
@@ -327,28 +339,45 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    /// Starts the thread. With `shm_state_prefix`, each snapshot's state is also published on
-    /// that prefix's iceoryx2 state topic (set up on the thread; if that fails, the error is
-    /// logged and the pipeline runs without it).
+    /// Starts the thread. With `shm.state`, each snapshot's state is also published on the
+    /// prefix's iceoryx2 state topic; with `shm.sites`, the landing-site answer on the sites
+    /// topic, at once (the current snapshot's) and then whenever it changes. Both are set up on
+    /// the thread; if that fails, the error is logged and the pipeline runs without it.
     pub fn start(
         mut stages: Stages,
         ingestor: Arc<Ingestor>,
         snapshots: watch::Sender<Arc<Snapshot>>,
         max_rate_hz: f64,
-        shm_state_prefix: Option<String>,
+        shm: ShmOutputs,
         stop: Arc<AtomicBool>,
     ) -> std::io::Result<Self> {
         let min_interval = Duration::from_secs_f64(1.0 / max_rate_hz);
         let handle = std::thread::Builder::new()
             .name("pipeline".into())
             .spawn(move || {
-                let mut state_out = shm_state_prefix.and_then(|prefix| {
-                    ShmStatePublisher::new(&prefix)
-                        .inspect_err(|e| {
+                let mut state_out = shm
+                    .state
+                    .then(|| ShmStatePublisher::new(&shm.prefix))
+                    .and_then(|made| {
+                        made.inspect_err(|e| {
                             tracing::error!("cannot publish the state over iceoryx2: {e}");
                         })
                         .ok()
-                });
+                    });
+                let mut sites_out = shm
+                    .sites
+                    .then(|| ShmSitesPublisher::new(&shm.prefix))
+                    .and_then(|made| {
+                        made.inspect_err(|e| {
+                            tracing::error!("cannot publish the landing sites over iceoryx2: {e}");
+                        })
+                        .ok()
+                    });
+                if let Some(out) = sites_out.as_mut() {
+                    // The answer before any frame ("no DEM yet"), for early subscribers.
+                    let current = snapshots.borrow().clone();
+                    out.publish(&current);
+                }
                 let mut last_publish = Instant::now() - min_interval;
                 let mut pending = false;
                 while !stop.load(Ordering::Relaxed) {
@@ -358,6 +387,9 @@ impl Pipeline {
                         Duration::from_millis(50)
                     };
                     let frames = ingestor.queues().drain(wait);
+                    if let Some(out) = sites_out.as_mut() {
+                        out.serve_new_subscribers();
+                    }
                     for frame in &frames {
                         stages.process(frame);
                     }
@@ -368,6 +400,9 @@ impl Pipeline {
                         let next = Arc::new(stages.snapshot(&previous));
                         snapshots.send_replace(next.clone());
                         if let Some(out) = state_out.as_mut() {
+                            out.publish(&next);
+                        }
+                        if let Some(out) = sites_out.as_mut() {
                             out.publish(&next);
                         }
                         last_publish = Instant::now();

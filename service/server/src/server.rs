@@ -21,7 +21,7 @@ use crate::demo::Demo;
 use crate::ingest::Ingestor;
 use crate::ingest::grpc::IngestService;
 use crate::ingest::shm::ShmIngest;
-use crate::pipeline::{Pipeline, Stages};
+use crate::pipeline::{Pipeline, ShmOutputs, Stages};
 
 /// How long shutdown waits for the servers to finish in-flight requests.
 const DRAIN_TIMEOUT: Duration = Duration::from_secs(5);
@@ -54,10 +54,11 @@ pub async fn run(
         ingestor.clone(),
         snapshot_tx,
         config.pipeline.snapshot_max_rate_hz,
-        config
-            .pipeline
-            .shm_state_topic
-            .then(|| config.ingest.shm_prefix.clone()),
+        ShmOutputs {
+            prefix: config.ingest.shm_prefix.clone(),
+            state: config.pipeline.shm_state_topic,
+            sites: config.pipeline.shm_sites_topic,
+        },
         threads_stop.clone(),
     )
     .context("cannot start the pipeline thread")?;

@@ -1,5 +1,6 @@
 //! The HTTP API: health, JSON queries (protobuf canonical JSON, the same shapes as gRPC),
-//! Prometheus `/metrics` and server-sent events.
+//! Prometheus `/metrics`, server-sent events and the ground-station dashboard at `/`
+//! ([`dashboard`]).
 
 use std::collections::HashMap;
 use std::convert::Infallible;
@@ -18,7 +19,7 @@ use serde_json::{Value, json};
 use pinpoint_proto::convert::outputs;
 use pinpoint_proto::{json as pjson, v1};
 
-use super::{ApiState, shutdown_started};
+use super::{ApiState, dashboard, shutdown_started};
 
 /// Most `state` events per second on `/api/v1/events`.
 const EVENTS_MAX_RATE_HZ: f64 = 10.0;
@@ -29,11 +30,13 @@ pub fn router(state: ApiState) -> Router {
         .route("/readyz", get(readyz))
         .route("/api/v1/state", get(get_state))
         .route("/api/v1/site", get(get_site))
+        .route("/api/v1/egress", get(get_egress))
         .route("/api/v1/hazard", get(get_hazard))
         .route("/api/v1/dem", get(get_dem))
         .route("/api/v1/stats", get(get_stats))
         .route("/api/v1/events", get(events))
         .route("/metrics", get(metrics))
+        .merge(dashboard::router())
         .fallback(not_found)
         .with_state(state)
 }
@@ -57,7 +60,7 @@ async fn not_found() -> Response {
     error(
         StatusCode::NOT_FOUND,
         "not_found",
-        "no such endpoint; see /api/v1/state, /api/v1/site, /api/v1/hazard?layer=, /api/v1/dem, /api/v1/stats, /api/v1/events, /metrics, /healthz, /readyz",
+        "no such endpoint; see / (dashboard), /api/v1/state, /api/v1/site, /api/v1/egress?rank=, /api/v1/hazard?layer=, /api/v1/dem, /api/v1/stats, /api/v1/timings, /api/v1/events, /metrics, /healthz, /readyz",
     )
 }
 
@@ -104,6 +107,48 @@ async fn get_site(State(s): State<ApiState>, Query(q): Query<HashMap<String, Str
     }
 }
 
+/// The egress path of the site of rank `rank` (0, the best, by default), as GetEgressPath.
+async fn get_egress(
+    State(s): State<ApiState>,
+    Query(q): Query<HashMap<String, String>>,
+) -> Response {
+    if let Some(bad) = q.keys().find(|k| k.as_str() != "rank") {
+        return error(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!("unknown query parameter `{bad}`; known: rank"),
+        );
+    }
+    let rank = match parse_u32(&q, "rank") {
+        Ok(r) => r.unwrap_or(0) as usize,
+        Err(r) => return r,
+    };
+    let snap = s.snapshot();
+    let h = match super::sites(&snap) {
+        Ok(h) => h,
+        Err(reason) => return error(StatusCode::SERVICE_UNAVAILABLE, "unavailable", reason),
+    };
+    let sites = &h.assessment.selection.sites;
+    let Some(site) = sites.get(rank) else {
+        return error(
+            StatusCode::NOT_FOUND,
+            "not_found",
+            format!(
+                "rank {rank}: there are {} ranked sites (0 is the best)",
+                sites.len()
+            ),
+        );
+    };
+    match outputs::egress_path(site, &h.assessment.layers) {
+        Some(path) => proto_json("pinpoint.v1.EgressPath", &path),
+        None => error(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "unavailable",
+            "the egress check is off (hazard.egress_m = 0): no path was planned",
+        ),
+    }
+}
+
 async fn get_hazard(
     State(s): State<ApiState>,
     Query(q): Query<HashMap<String, String>>,
@@ -113,7 +158,7 @@ async fn get_hazard(
             StatusCode::BAD_REQUEST,
             "bad_request",
             format!(
-                "query parameter `layer` is required; one of {}",
+                "query parameter `layer` is required (several: `layer=a,b`); one of {}",
                 super::layer_names()
             ),
         );
@@ -123,7 +168,9 @@ async fn get_hazard(
         Err(r) => return r,
     };
     let snap = s.snapshot();
-    let answer = match super::hazard_layers(&snap, std::slice::from_ref(layer)) {
+    // `layer=a,b,c`: several layers of one assessment, in one answer.
+    let names: Vec<String> = layer.split(',').map(|n| n.trim().to_owned()).collect();
+    let answer = match super::hazard_layers(&snap, &names) {
         Ok(a) => a,
         Err(super::LayerError::Unknown(m)) => {
             return error(StatusCode::BAD_REQUEST, "bad_request", m);
@@ -239,15 +286,22 @@ async fn metrics(State(s): State<ApiState>) -> Response {
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], body).into_response()
 }
 
-/// `state` events (LanderState JSON) on new snapshots, at most 10 a second, and a `stats`
-/// event every second. The stream ends when the service shuts down.
+/// `state` events (LanderState JSON) on new snapshots, at most 10 a second; a `map` event
+/// (see [`dashboard::map_event`]) first and whenever a DEM fusion or hazard assessment
+/// finishes; and every second a `stats` event followed by a `timings` event
+/// ([`dashboard::timings`]). The first event is always a `state`. The stream ends when the
+/// service shuts down.
 async fn events(State(s): State<ApiState>) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
     let min_interval = Duration::from_secs_f64(1.0 / EVENTS_MAX_RATE_HZ);
     let shutdown = s.shutdown.clone();
+    let json_event = |name: &str, v: Result<Value, pjson::JsonError>| match v {
+        Ok(v) => Event::default().event(name).data(v.to_string()),
+        Err(e) => Event::default().event("error").data(e.to_string()),
+    };
     let stream = futures::stream::unfold(
-        (s, tokio::time::Instant::now(), true),
-        move |(mut s, mut last_stats, first)| async move {
-            if !first {
+        (s, tokio::time::Instant::now(), None),
+        move |(mut s, mut last_stats, last_map)| async move {
+            if last_map.is_some() {
                 tokio::time::sleep(min_interval).await;
                 let next_stats = last_stats + Duration::from_secs(1);
                 tokio::select! {
@@ -255,21 +309,36 @@ async fn events(State(s): State<ApiState>) -> Sse<impl Stream<Item = Result<Even
                     () = tokio::time::sleep_until(next_stats) => {}
                 }
             }
-            let event = if first || last_stats.elapsed() < Duration::from_secs(1) {
+            let mut events = Vec::with_capacity(2);
+            let mut sent_map = last_map;
+            if last_map.is_none() || last_stats.elapsed() < Duration::from_secs(1) {
                 let snap = s.snapshots.borrow_and_update().clone();
                 let state = outputs::lander_state(&snap.state, snap.seq);
-                pjson::to_json("pinpoint.v1.LanderState", &state)
-                    .map(|v| Event::default().event("state").data(v.to_string()))
+                events.push(json_event(
+                    "state",
+                    pjson::to_json("pinpoint.v1.LanderState", &state),
+                ));
+                let key = dashboard::MapKey::of(&snap);
+                if last_map != Some(key) {
+                    events.push(json_event("map", Ok(dashboard::map_event(&snap))));
+                    sent_map = Some(key);
+                }
             } else {
                 last_stats = tokio::time::Instant::now();
-                pjson::to_json("pinpoint.v1.Stats", &s.stats())
-                    .map(|v| Event::default().event("stats").data(v.to_string()))
-            };
-            let event =
-                event.unwrap_or_else(|e| Event::default().event("error").data(e.to_string()));
-            Some((Ok(event), (s, last_stats, false)))
+                // Not marked seen: the next state event still carries this snapshot.
+                let snap = s.snapshots.borrow().clone();
+                events.push(json_event(
+                    "stats",
+                    pjson::to_json("pinpoint.v1.Stats", &s.stats()),
+                ));
+                events.push(json_event("timings", Ok(dashboard::timings(&snap))));
+            }
+            Some((events, (s, last_stats, sent_map)))
         },
     );
+    let stream = futures::StreamExt::flat_map(stream, |events| {
+        futures::stream::iter(events.into_iter().map(Ok))
+    });
     let stream = futures::StreamExt::take_until(stream, shutdown_started(shutdown));
     Sse::new(stream).keep_alive(KeepAlive::default())
 }

@@ -1,10 +1,13 @@
 //! The query side: gRPC `Perception` ([`grpc`]), HTTP JSON + SSE ([`http`]) and Prometheus
-//! text ([`metrics`]); and the one push output, the iceoryx2 state topic ([`shm_state`]). Every handler reads the newest snapshot or copies the ingest counters;
-//! none waits on the pipeline.
+//! text ([`metrics`]); and the push outputs, the iceoryx2 state topic ([`shm_state`]) and
+//! sites topic ([`shm_sites`]). Every handler reads the newest snapshot or copies the ingest
+//! counters; none waits on the pipeline.
 
+pub mod dashboard;
 pub mod grpc;
 pub mod http;
 pub mod metrics;
+pub mod shm_sites;
 pub mod shm_state;
 
 use std::sync::Arc;
