@@ -71,12 +71,17 @@ impl Level {
             let start = (y + pad) * stride + pad;
             buf[start..start + width].copy_from_slice(src);
         }
+        Level::bordered(width, height, pad, buf)
+    }
+
+    /// A level from its padded buffer (inside filled), with the border filled.
+    fn bordered(width: usize, height: usize, pad: usize, image: Vec<f32>) -> Self {
         let mut level = Level {
             width,
             height,
             pad,
-            stride,
-            image: buf,
+            stride: width + 2 * pad,
+            image,
         };
         level.fill_border();
         level
@@ -110,15 +115,7 @@ impl Level {
                 *value = (c[0] + c[4] + 4.0 * (c[1] + c[3]) + 6.0 * c[2]) * (1.0 / 256.0);
             }
         }
-        let mut level = Level {
-            width,
-            height,
-            pad,
-            stride,
-            image: buf,
-        };
-        level.fill_border();
-        level
+        Level::bordered(width, height, pad, buf)
     }
 
     /// Fills the border by reflection about the edge pixels (reflect-101), clamped to the image.
