@@ -15,6 +15,7 @@ pub mod bench_flow;
 pub mod bench_hazard;
 pub mod bench_state;
 mod error;
+pub mod fetch_dem;
 pub mod flow_cmd;
 pub mod fuse;
 pub mod fusion_eval;

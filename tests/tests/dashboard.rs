@@ -448,9 +448,9 @@ async fn the_dashboard_routes_answer_without_a_browser() {
         .unwrap_or_else(|| panic!("{t}"));
     assert!(fusion["lastS"].as_f64().is_some_and(|s| s > 0.0), "{t}");
     assert!(
-        stages
-            .iter()
-            .all(|s| s["lastS"].is_number() || s["unavailable"].is_string()),
+        stages.iter().all(|s| s["lastS"].is_number()
+            || s["meanS"].is_number()
+            || s["unavailable"].is_string()),
         "every stage has a figure or a reason: {t}"
     );
 }

@@ -379,6 +379,18 @@ enum Command {
     },
     /// Print ingest counters: frames accepted, rejected (per reason), dropped, per sensor.
     Stats(ServerArgs),
+    /// Download the fused DEM of a running pinpointd (gRPC GetDem) as a georeferenced float32
+    /// GeoTIFF (bands `elevation` and `sigma`, NaN nodata), the same bytes as HTTP
+    /// /api/v1/dem.tif; --hazard: every hazard layer as a named band (GetHazardMap, as
+    /// /api/v1/hazard.tif); --png: the PNG render instead (/api/v1/dem.png, hazard.png).
+    /// Prints a JSON summary.
+    FetchDem {
+        /// gRPC address of pinpointd.
+        #[arg(long, default_value = DEFAULT_SERVER, env = "PINPOINT_SERVER")]
+        server: String,
+        #[command(flatten)]
+        args: pinpoint_client::fetch_dem::FetchDemArgs,
+    },
     /// Stream the lander state as it changes (Ctrl-C to stop): over gRPC WatchState, or from
     /// pinpointd's iceoryx2 state topic on the same host (--via shm).
     Watch {
@@ -1063,6 +1075,15 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             } else {
                 print_state(&s);
             }
+        }
+        Command::FetchDem { server, args } => {
+            use pinpoint_client::fetch_dem::{FetchError, run_fetch_dem};
+            let summary = run_fetch_dem(&server, &args).await.map_err(|e| match e {
+                FetchError::Usage(m) => fail(2, m),
+                FetchError::Client(c) => Failure::from(c),
+                FetchError::Output(m) => fail(1, m),
+            })?;
+            println!("{summary}");
         }
         Command::Stats(a) => {
             let s = PerceptionClient::connect(&a.server).await?.stats().await?;

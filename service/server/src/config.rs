@@ -62,6 +62,55 @@ pub struct PipelineConfig {
     /// there is none) on the iceoryx2 topic `<ingest.shm_prefix>/pinpoint/v1/sites`, each
     /// time it changes.
     pub shm_sites_topic: bool,
+    /// Per-stage deadlines (`[pipeline.deadlines]`): a stage that takes longer is counted in
+    /// `pinpoint_stage_deadline_misses_total` and logged (at most once a second per stage);
+    /// nothing is stopped or dropped.
+    pub deadlines: StageDeadlines,
+}
+
+/// Per-stage deadlines, milliseconds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StageDeadlines {
+    /// The state estimator on one non-camera frame.
+    pub state_ms: f64,
+    /// The state estimator on one camera frame (optical flow runs there).
+    pub flow_ms: f64,
+    /// One LIDAR frame into the rolling DEM, or one camera frame orthorectified onto it.
+    pub dem_ingest_ms: f64,
+    /// One DEM fusion (MRF solve) on the fusion worker.
+    pub fusion_ms: f64,
+    /// One hazard assessment (layers, sites, egress) after a fusion.
+    pub hazard_ms: f64,
+}
+
+impl Default for StageDeadlines {
+    fn default() -> Self {
+        StageDeadlines {
+            state_ms: 1.0,
+            flow_ms: 50.0,
+            dem_ingest_ms: 25.0,
+            fusion_ms: 500.0,
+            hazard_ms: 1000.0,
+        }
+    }
+}
+
+impl StageDeadlines {
+    fn validate(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("state_ms", self.state_ms),
+            ("flow_ms", self.flow_ms),
+            ("dem_ingest_ms", self.dem_ingest_ms),
+            ("fusion_ms", self.fusion_ms),
+            ("hazard_ms", self.hazard_ms),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("pipeline.deadlines.{name} must be > 0 (got {v})"));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Sensor noise and the sun, for the state estimator (the filters' IMU models are those of
@@ -333,6 +382,7 @@ impl Default for PipelineConfig {
             snapshot_max_rate_hz: 50.0,
             shm_state_topic: true,
             shm_sites_topic: true,
+            deadlines: StageDeadlines::default(),
         }
     }
 }
@@ -455,6 +505,9 @@ impl Config {
             && self.pipeline.snapshot_max_rate_hz > 0.0)
         {
             return bad("pipeline.snapshot_max_rate_hz must be > 0".into());
+        }
+        if let Err(e) = self.pipeline.deadlines.validate() {
+            return bad(e);
         }
         self.dem_geometry()?;
         self.hazard.validate()?;
@@ -719,6 +772,24 @@ mod tests {
                 .unwrap_or_else(|| panic!("accepted {text}"));
             assert!(e.to_string().contains("dem"), "{text}: {e}");
         }
+    }
+
+    #[test]
+    fn bad_stage_deadlines_are_rejected() {
+        for text in [
+            "[pipeline.deadlines]\nstate_ms = 0.0\n",
+            "[pipeline.deadlines]\nfusion_ms = -1.0\n",
+            "[pipeline.deadlines]\nhazard_ms = nan\n",
+        ] {
+            let e = Config::from_toml(text)
+                .err()
+                .unwrap_or_else(|| panic!("accepted {text}"));
+            assert!(e.to_string().contains("pipeline.deadlines"), "{text}: {e}");
+        }
+        let c = Config::from_toml("[pipeline.deadlines]\nflow_ms = 20.0\n")
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.pipeline.deadlines.flow_ms, 20.0);
+        assert_eq!(c.pipeline.deadlines.state_ms, 1.0);
     }
 
     #[test]

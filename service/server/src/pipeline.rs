@@ -11,6 +11,12 @@
 //! window's inputs goes to the fusion worker thread ([`FusionWorker`]); its fused map goes into
 //! the next snapshot. A fusion still running when the next is due makes that one skipped
 //! (counted): the next one takes the newest data.
+//!
+//! Every stage is timed into [`Telemetry`] (`pinpoint_stage_seconds{stage}` on `/metrics`,
+//! with a miss counted when a run exceeds its `[pipeline.deadlines]` entry): the estimator per
+//! frame (`state`; `flow` for camera frames, where optical flow runs), the rolling DEM's intake
+//! (`dem_ingest`), the fusion and the hazard assessment (timed on the worker, recorded when
+//! collected), and the frame-to-state latency from ingest acceptance.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,6 +31,7 @@ use pinpoint_core::terrain::cell_mean::Dem;
 use pinpoint_core::terrain::registration::{lidar_points_map, nominal_full_scale_dn};
 use pinpoint_core::terrain::rolling::{RollingDem, RollingError};
 
+use crate::api::metrics::{Stage, Telemetry};
 use crate::api::shm_sites::ShmSitesPublisher;
 use crate::api::shm_state::ShmStatePublisher;
 use crate::config::{Config, ConfigError};
@@ -53,6 +60,7 @@ pub struct Stages {
     frames_processed: u64,
     lidar_frames_unplaced: u64,
     last_unplaced_reason: Option<Unavailable>,
+    telemetry: Arc<Telemetry>,
 }
 
 impl Stages {
@@ -92,16 +100,40 @@ impl Stages {
             frames_processed: 0,
             lidar_frames_unplaced: 0,
             last_unplaced_reason: None,
+            telemetry: Arc::new(Telemetry::new(&config.pipeline.deadlines)),
         })
+    }
+
+    /// The stage timings this pipeline records (shared with every snapshot it makes).
+    pub fn telemetry(&self) -> &Arc<Telemetry> {
+        &self.telemetry
     }
 
     /// Feeds one frame to the stages that use it.
     pub fn process(&mut self, frame: &Frame) {
+        self.process_at(frame, None);
+    }
+
+    /// Feeds one frame accepted at ingest at `accepted_at` (for the frame-to-state latency).
+    pub fn process_at(&mut self, frame: &Frame, accepted_at: Option<Instant>) {
         self.frames_processed += 1;
+        let start = Instant::now();
         self.estimator.process(frame);
+        let done = Instant::now();
+        let stage = if matches!(frame.payload, Payload::Camera(_)) {
+            Stage::Flow
+        } else {
+            Stage::State
+        };
+        self.telemetry.record(stage, done - start);
+        if let Some(at) = accepted_at {
+            self.telemetry
+                .frame_to_state(done.saturating_duration_since(at));
+        }
         match &frame.payload {
             Payload::Lidar(scan) => match self.estimator.pose_body_to_map() {
                 Ok(body_to_map) => {
+                    let start = Instant::now();
                     let points = lidar_points_map(scan, &body_to_map);
                     let p = body_to_map.translation.vector;
                     // Height above the returns: the zoom-in's altitude.
@@ -114,6 +146,7 @@ impl Stages {
                     if added.accepted > 0 {
                         self.dem_dirty = true;
                     }
+                    self.telemetry.record(Stage::DemIngest, start.elapsed());
                 }
                 Err(reason) => {
                     self.lidar_frames_unplaced += 1;
@@ -122,6 +155,7 @@ impl Stages {
             },
             Payload::Camera(image) => match self.estimator.pose_body_to_map() {
                 Ok(body_to_map) => {
+                    let start = Instant::now();
                     let p = body_to_map.translation.vector;
                     self.follow(p.x, p.y, None);
                     match self.dem.add_image(
@@ -135,6 +169,7 @@ impl Stages {
                         }
                         Err(e) => self.camera_unplaced(e.to_string()),
                     }
+                    self.telemetry.record(Stage::DemIngest, start.elapsed());
                 }
                 Err(reason) => self.camera_unplaced(reason.reason),
             },
@@ -226,6 +261,10 @@ impl Stages {
     }
 
     fn finish(&mut self, outcome: FusionOutcome) {
+        self.telemetry.record(Stage::Fusion, outcome.solve_time);
+        if let Some(h) = &outcome.hazard {
+            self.telemetry.record(Stage::Hazard, h.time);
+        }
         let s = &mut self.dem_stats;
         let solve_s = outcome.solve_time.as_secs_f64();
         s.last_solve_s = Some(solve_s);
@@ -314,11 +353,16 @@ impl Stages {
             hazard: self.hazard.clone(),
             frames_processed: self.frames_processed,
             lidar_frames_unplaced: self.lidar_frames_unplaced,
+            published_at: Instant::now(),
+            telemetry: self.telemetry.clone(),
         }
     }
 
     pub fn initial_snapshot(&self) -> Snapshot {
-        Snapshot::initial(self.estimator.state())
+        Snapshot {
+            telemetry: self.telemetry.clone(),
+            ..Snapshot::initial(self.estimator.state())
+        }
     }
 }
 
@@ -352,6 +396,7 @@ impl Pipeline {
         stop: Arc<AtomicBool>,
     ) -> std::io::Result<Self> {
         let min_interval = Duration::from_secs_f64(1.0 / max_rate_hz);
+        stages.telemetry().attach_queues(ingestor.shared_queues());
         let handle = std::thread::Builder::new()
             .name("pipeline".into())
             .spawn(move || {
@@ -390,8 +435,8 @@ impl Pipeline {
                     if let Some(out) = sites_out.as_mut() {
                         out.serve_new_subscribers();
                     }
-                    for frame in &frames {
-                        stages.process(frame);
+                    for (frame, accepted_at) in &frames {
+                        stages.process_at(frame, Some(*accepted_at));
                     }
                     pending |= !frames.is_empty();
                     pending |= stages.poll_fusion(Instant::now());

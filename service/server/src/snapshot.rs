@@ -1,9 +1,12 @@
 //! The immutable snapshot the pipeline publishes and every query reads.
 
 use std::sync::Arc;
+use std::time::Instant;
 
 use pinpoint_core::state::{LanderState, Unavailable};
 use pinpoint_core::terrain::cell_mean::Dem;
+
+use crate::api::metrics::Telemetry;
 
 /// What the service knows at one instant. Replaced whole, never mutated.
 #[derive(Debug, Clone)]
@@ -20,6 +23,11 @@ pub struct Snapshot {
     pub frames_processed: u64,
     /// LIDAR frames that could not be placed on the map (no pose yet).
     pub lidar_frames_unplaced: u64,
+    /// When the pipeline made this snapshot (for `pinpoint_snapshot_age_seconds`).
+    pub published_at: Instant,
+    /// The live stage timings, deadline misses and queues (shared by every snapshot; read at
+    /// scrape time, not frozen with the snapshot).
+    pub telemetry: Arc<Telemetry>,
 }
 
 /// The rolling DEM's counters (since start) and the newest fusion's figures.
@@ -74,6 +82,8 @@ impl Snapshot {
             hazard: Err(Unavailable::new("no DEM has been fused yet")),
             frames_processed: 0,
             lidar_frames_unplaced: 0,
+            published_at: Instant::now(),
+            telemetry: Arc::new(Telemetry::default()),
         }
     }
 }

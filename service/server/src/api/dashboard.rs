@@ -181,15 +181,34 @@ pub fn timings(s: &Snapshot) -> Value {
             Ok(_) => "no hazard assessment has finished yet".to_owned(),
         }),
     };
-    let not_timed = "not timed by pinpointd (no per-frame stage timer yet)".to_owned();
+    let per_frame = |stage: super::metrics::Stage, what: &str| {
+        let t = &s.telemetry;
+        match t.mean_s(stage) {
+            Some(mean) => Ok(json!({
+                "meanS": mean,
+                "count": t.count(stage),
+                "deadlineS": t.deadline(stage).as_secs_f64(),
+                "deadlineMisses": t.misses(stage),
+            })),
+            None => Err(format!("no {what} processed yet")),
+        }
+    };
     json!({
         "snapshotSeq": s.seq.to_string(),
         "framesProcessed": s.frames_processed,
         "stages": [
             stage("dem_fusion", "DEM fusion (MRF solve)", fusion),
             stage("hazard", "Hazard layers + sites + egress", hazard),
-            stage("state", "State estimator (per frame)", Err(not_timed.clone())),
-            stage("optical_flow", "Optical flow (per camera frame)", Err(not_timed)),
+            stage(
+                "state",
+                "State estimator (per frame)",
+                per_frame(super::metrics::Stage::State, "frame"),
+            ),
+            stage(
+                "optical_flow",
+                "State estimator with optical flow (per camera frame)",
+                per_frame(super::metrics::Stage::Flow, "camera frame"),
+            ),
         ],
     })
 }

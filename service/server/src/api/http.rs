@@ -19,7 +19,7 @@ use serde_json::{Value, json};
 use pinpoint_proto::convert::outputs;
 use pinpoint_proto::{json as pjson, v1};
 
-use super::{ApiState, dashboard, shutdown_started};
+use super::{ApiState, dashboard, exports, shutdown_started};
 
 /// Most `state` events per second on `/api/v1/events`.
 const EVENTS_MAX_RATE_HZ: f64 = 10.0;
@@ -33,6 +33,10 @@ pub fn router(state: ApiState) -> Router {
         .route("/api/v1/egress", get(get_egress))
         .route("/api/v1/hazard", get(get_hazard))
         .route("/api/v1/dem", get(get_dem))
+        .route("/api/v1/dem.tif", get(exports::dem_tif))
+        .route("/api/v1/dem.png", get(exports::dem_png))
+        .route("/api/v1/hazard.tif", get(exports::hazard_tif))
+        .route("/api/v1/hazard.png", get(exports::hazard_png))
         .route("/api/v1/stats", get(get_stats))
         .route("/api/v1/events", get(events))
         .route("/metrics", get(metrics))
@@ -41,7 +45,7 @@ pub fn router(state: ApiState) -> Router {
         .with_state(state)
 }
 
-fn error(status: StatusCode, kind: &str, reason: impl Into<String>) -> Response {
+pub(super) fn error(status: StatusCode, kind: &str, reason: impl Into<String>) -> Response {
     (
         status,
         Json(json!({ "error": kind, "reason": reason.into() })),
@@ -60,7 +64,7 @@ async fn not_found() -> Response {
     error(
         StatusCode::NOT_FOUND,
         "not_found",
-        "no such endpoint; see / (dashboard), /api/v1/state, /api/v1/site, /api/v1/egress?rank=, /api/v1/hazard?layer=, /api/v1/dem, /api/v1/stats, /api/v1/timings, /api/v1/events, /metrics, /healthz, /readyz",
+        "no such endpoint; see / (dashboard), /api/v1/state, /api/v1/site, /api/v1/egress?rank=, /api/v1/hazard?layer=, /api/v1/dem, /api/v1/dem.tif, /api/v1/dem.png, /api/v1/hazard.tif?layer=, /api/v1/hazard.png?layer=, /api/v1/stats, /api/v1/timings, /api/v1/events, /metrics, /healthz, /readyz",
     )
 }
 

@@ -1,10 +1,319 @@
-//! Prometheus text exposition of the ingest counters and pipeline progress.
+//! Prometheus text exposition of the ingest counters and pipeline progress, and the stage
+//! telemetry behind it ([`Telemetry`]: per-stage latency histograms and deadline misses, the
+//! frame-to-state latency, the live queue depths).
+//!
+//! Rendered by hand from the service's own counters, like the rest of `/metrics` (no `metrics`
+//! facade, no global recorder): the histograms are fixed-bucket atomics shared by the pipeline
+//! thread and the scrape, so recording never takes a lock.
 
 use std::fmt::Write;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
 
 use pinpoint_proto::v1;
 
+use crate::config::StageDeadlines;
+use crate::ingest::queues::FrameQueues;
 use crate::snapshot::Snapshot;
+
+/// Upper bounds of the latency histograms' buckets, seconds (`+Inf` is implied).
+pub const BUCKETS_S: [f64; 20] = [
+    1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5,
+    1.0, 2.5, 5.0, 10.0, 30.0,
+];
+
+/// A latency histogram: counts per bucket (not cumulative; the last slot is `+Inf`) and the sum.
+#[derive(Debug)]
+pub struct Histogram {
+    buckets: [AtomicU64; BUCKETS_S.len() + 1],
+    sum_ns: AtomicU64,
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Histogram {
+            buckets: [const { AtomicU64::new(0) }; BUCKETS_S.len() + 1],
+            sum_ns: AtomicU64::new(0),
+        }
+    }
+}
+
+impl Histogram {
+    pub fn observe(&self, d: Duration) {
+        let s = d.as_secs_f64();
+        let i = BUCKETS_S
+            .iter()
+            .position(|&b| s <= b)
+            .unwrap_or(BUCKETS_S.len());
+        if let Some(b) = self.buckets.get(i) {
+            b.fetch_add(1, Ordering::Relaxed);
+        }
+        let ns = u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
+        self.sum_ns.fetch_add(ns, Ordering::Relaxed);
+    }
+
+    /// Observations so far.
+    pub fn count(&self) -> u64 {
+        self.buckets.iter().map(|b| b.load(Ordering::Relaxed)).sum()
+    }
+
+    /// The mean observation, s (None before the first).
+    pub fn mean_s(&self) -> Option<f64> {
+        let n = self.count();
+        (n > 0).then(|| self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-9 / n as f64)
+    }
+
+    /// Samples `<name>_bucket`, `_sum`, `_count`; `labels` is `key="value",` or empty.
+    fn render(&self, out: &mut String, name: &str, labels: &str) {
+        let mut cumulative = 0;
+        for (i, b) in self.buckets.iter().enumerate() {
+            cumulative += b.load(Ordering::Relaxed);
+            let le = BUCKETS_S
+                .get(i)
+                .map_or("+Inf".to_owned(), |b| b.to_string());
+            let _ = writeln!(out, "{name}_bucket{{{labels}le=\"{le}\"}} {cumulative}");
+        }
+        let sum = self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-9;
+        let labels = labels.trim_end_matches(',');
+        let braced = if labels.is_empty() {
+            String::new()
+        } else {
+            format!("{{{labels}}}")
+        };
+        let _ = writeln!(out, "{name}_sum{braced} {sum}");
+        let _ = writeln!(out, "{name}_count{braced} {cumulative}");
+    }
+}
+
+/// The timed pipeline stages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// `StateEstimator::process` on a non-camera frame.
+    State,
+    /// `StateEstimator::process` on a camera frame (optical flow runs there).
+    Flow,
+    /// A LIDAR frame into the rolling DEM, or a camera frame orthorectified onto it.
+    DemIngest,
+    /// One MRF fusion on the fusion worker.
+    Fusion,
+    /// One hazard assessment after a fusion.
+    Hazard,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 5] = [
+        Stage::State,
+        Stage::Flow,
+        Stage::DemIngest,
+        Stage::Fusion,
+        Stage::Hazard,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Stage::State => "state",
+            Stage::Flow => "flow",
+            Stage::DemIngest => "dem_ingest",
+            Stage::Fusion => "fusion",
+            Stage::Hazard => "hazard",
+        }
+    }
+}
+
+#[derive(Debug)]
+struct StageMetric {
+    seconds: Histogram,
+    deadline: Duration,
+    misses: AtomicU64,
+    /// Milliseconds since [`Telemetry::started`] of the last miss logged, plus one (0: none).
+    last_logged_ms: AtomicU64,
+}
+
+/// Stage timings, deadline misses, frame-to-state latency and the queues, shared (`Arc`) by
+/// the pipeline thread, which records, and every snapshot, which `/metrics` renders.
+#[derive(Debug)]
+pub struct Telemetry {
+    started: Instant,
+    stages: [StageMetric; 5],
+    frame_to_state: Histogram,
+    queues: OnceLock<Arc<FrameQueues>>,
+}
+
+impl Default for Telemetry {
+    fn default() -> Self {
+        Telemetry::new(&StageDeadlines::default())
+    }
+}
+
+impl Telemetry {
+    pub fn new(deadlines: &StageDeadlines) -> Self {
+        let ms = |stage| {
+            let ms = match stage {
+                Stage::State => deadlines.state_ms,
+                Stage::Flow => deadlines.flow_ms,
+                Stage::DemIngest => deadlines.dem_ingest_ms,
+                Stage::Fusion => deadlines.fusion_ms,
+                Stage::Hazard => deadlines.hazard_ms,
+            };
+            StageMetric {
+                seconds: Histogram::default(),
+                deadline: Duration::try_from_secs_f64(ms * 1e-3).unwrap_or(Duration::MAX),
+                misses: AtomicU64::new(0),
+                last_logged_ms: AtomicU64::new(0),
+            }
+        };
+        Telemetry {
+            started: Instant::now(),
+            stages: Stage::ALL.map(ms),
+            frame_to_state: Histogram::default(),
+            queues: OnceLock::new(),
+        }
+    }
+
+    fn stage(&self, stage: Stage) -> &StageMetric {
+        let [state, flow, dem_ingest, fusion, hazard] = &self.stages;
+        match stage {
+            Stage::State => state,
+            Stage::Flow => flow,
+            Stage::DemIngest => dem_ingest,
+            Stage::Fusion => fusion,
+            Stage::Hazard => hazard,
+        }
+    }
+
+    /// Records one run of `stage`; over its deadline, counts a miss and logs it (at most once
+    /// a second per stage). Never blocks.
+    pub fn record(&self, stage: Stage, took: Duration) {
+        let m = self.stage(stage);
+        m.seconds.observe(took);
+        if took <= m.deadline {
+            return;
+        }
+        let misses = m.misses.fetch_add(1, Ordering::Relaxed) + 1;
+        let now_ms = u64::try_from(self.started.elapsed().as_millis())
+            .unwrap_or(u64::MAX - 1)
+            .saturating_add(1);
+        let last = m.last_logged_ms.load(Ordering::Relaxed);
+        if (last == 0 || now_ms.saturating_sub(last) >= 1000)
+            && m.last_logged_ms
+                .compare_exchange(last, now_ms, Ordering::Relaxed, Ordering::Relaxed)
+                .is_ok()
+        {
+            tracing::warn!(
+                stage = stage.as_str(),
+                took_ms = took.as_secs_f64() * 1e3,
+                deadline_ms = m.deadline.as_secs_f64() * 1e3,
+                misses,
+                "pipeline stage over its deadline"
+            );
+        }
+    }
+
+    /// Records the time from a frame's acceptance at ingest to the state estimator done with it.
+    pub fn frame_to_state(&self, took: Duration) {
+        self.frame_to_state.observe(took);
+    }
+
+    /// Runs of `stage` recorded so far.
+    pub fn count(&self, stage: Stage) -> u64 {
+        self.stage(stage).seconds.count()
+    }
+
+    /// The mean run of `stage`, s (None before the first).
+    pub fn mean_s(&self, stage: Stage) -> Option<f64> {
+        self.stage(stage).seconds.mean_s()
+    }
+
+    /// The deadline of `stage`.
+    pub fn deadline(&self, stage: Stage) -> Duration {
+        self.stage(stage).deadline
+    }
+
+    /// Runs of `stage` over its deadline so far.
+    pub fn misses(&self, stage: Stage) -> u64 {
+        self.stage(stage).misses.load(Ordering::Relaxed)
+    }
+
+    /// The ingest queues whose depths `/metrics` reports (set once, by the pipeline).
+    pub fn attach_queues(&self, queues: Arc<FrameQueues>) {
+        let _ = self.queues.set(queues);
+    }
+
+    fn render(&self, o: &mut String, snapshot_age_s: f64) {
+        let name = "pinpoint_stage_seconds";
+        family(
+            o,
+            name,
+            "histogram",
+            "Wall time of one run of a pipeline stage: state (estimator, non-camera frame), flow \
+             (estimator, camera frame), dem_ingest (LIDAR or camera frame into the rolling DEM), \
+             fusion (MRF solve), hazard (assessment).",
+        );
+        for stage in Stage::ALL {
+            let labels = format!("stage=\"{}\",", stage.as_str());
+            self.stage(stage).seconds.render(o, name, &labels);
+        }
+
+        let name = "pinpoint_stage_deadline_seconds";
+        family(o, name, "gauge", "Configured deadline of a pipeline stage.");
+        for stage in Stage::ALL {
+            let d = self.stage(stage).deadline.as_secs_f64();
+            let _ = writeln!(o, "{name}{{stage=\"{}\"}} {d}", stage.as_str());
+        }
+
+        let name = "pinpoint_stage_deadline_misses_total";
+        family(
+            o,
+            name,
+            "counter",
+            "Runs of a pipeline stage that took longer than its deadline.",
+        );
+        for stage in Stage::ALL {
+            let n = self.misses(stage);
+            let _ = writeln!(o, "{name}{{stage=\"{}\"}} {n}", stage.as_str());
+        }
+
+        let name = "pinpoint_frame_to_state_seconds";
+        family(
+            o,
+            name,
+            "histogram",
+            "Wall time from a frame's acceptance at ingest to the state estimator done with it.",
+        );
+        self.frame_to_state.render(o, name, "");
+
+        if let Some(q) = self.queues.get() {
+            let name = "pinpoint_queue_depth";
+            family(
+                o,
+                name,
+                "gauge",
+                "Frames waiting in a sensor's ingest queue for the pipeline.",
+            );
+            for (id, depth) in q.depths() {
+                let _ = writeln!(o, "{name}{{sensor=\"{}\"}} {depth}", escape(&id));
+            }
+            let name = "pinpoint_queue_capacity";
+            family(
+                o,
+                name,
+                "gauge",
+                "Frames a sensor's ingest queue holds before dropping the oldest.",
+            );
+            let _ = writeln!(o, "{name} {}", q.capacity());
+        }
+
+        let name = "pinpoint_snapshot_age_seconds";
+        family(
+            o,
+            name,
+            "gauge",
+            "Wall time since the newest snapshot was published.",
+        );
+        let _ = writeln!(o, "{name} {snapshot_age_s}");
+    }
+}
 
 fn escape(label: &str) -> String {
     label
@@ -227,6 +536,8 @@ pub fn render(stats: &v1::Stats, snapshot: &Snapshot) -> String {
         family(o, name, kind, help);
         let _ = writeln!(o, "{name} {value}");
     }
+    let age_s = snapshot.published_at.elapsed().as_secs_f64();
+    snapshot.telemetry.render(o, age_s);
     out
 }
 
@@ -250,7 +561,27 @@ mod tests {
             }],
             ..Default::default()
         };
-        let text = render(&stats, &Snapshot::initial(LanderState::empty("x", vec![])));
+        let snapshot = Snapshot::initial(LanderState::empty("x", vec![]));
+        snapshot
+            .telemetry
+            .attach_queues(Arc::new(FrameQueues::with_sensors(4, ["imu0"])));
+        snapshot
+            .telemetry
+            .record(Stage::State, Duration::from_micros(30));
+        snapshot
+            .telemetry
+            .record(Stage::Fusion, Duration::from_secs(2));
+        let text = render(&stats, &snapshot);
+        assert!(text.contains("pinpoint_stage_seconds_bucket{stage=\"state\",le=\"0.00005\"} 1"));
+        assert!(text.contains("pinpoint_stage_seconds_bucket{stage=\"state\",le=\"+Inf\"} 1"));
+        assert!(text.contains("pinpoint_stage_seconds_count{stage=\"fusion\"} 1"));
+        assert!(text.contains("pinpoint_stage_seconds_sum{stage=\"fusion\"} 2"));
+        assert!(text.contains("pinpoint_stage_deadline_misses_total{stage=\"fusion\"} 1"));
+        assert!(text.contains("pinpoint_stage_deadline_misses_total{stage=\"state\"} 0"));
+        assert!(text.contains("pinpoint_frame_to_state_seconds_count 0"));
+        assert!(text.contains("pinpoint_queue_depth{sensor=\"imu0\"} 0"));
+        assert!(text.contains("pinpoint_queue_capacity 4"));
+        assert!(text.contains("pinpoint_snapshot_age_seconds "));
         assert!(
             text.contains("pinpoint_frames_accepted_total{sensor=\"imu0\",transport=\"shm\"} 3")
         );
@@ -268,7 +599,11 @@ mod tests {
             } else if !line.starts_with('#') {
                 let name = line.split(['{', ' ']).next().unwrap_or_default();
                 assert!(name.starts_with("pinpoint_"), "{line}");
-                assert!(typed.contains(name), "sample before its TYPE: {line}");
+                let family = ["_bucket", "_sum", "_count"]
+                    .iter()
+                    .find_map(|suffix| name.strip_suffix(suffix).filter(|f| typed.contains(*f)))
+                    .unwrap_or(name);
+                assert!(typed.contains(family), "sample before its TYPE: {line}");
             }
         }
     }

@@ -4,6 +4,7 @@
 //! counters; none waits on the pipeline.
 
 pub mod dashboard;
+pub mod exports;
 pub mod grpc;
 pub mod http;
 pub mod metrics;

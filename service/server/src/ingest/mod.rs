@@ -7,7 +7,7 @@ pub mod queues;
 pub mod shm;
 pub mod stats;
 
-use std::sync::{Mutex, PoisonError};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Instant;
 
 use prost::Message;
@@ -25,7 +25,7 @@ use stats::{IngestStats, Transport};
 pub struct Ingestor {
     gate: Mutex<FrameGate>,
     stats: Mutex<IngestStats>,
-    queues: FrameQueues,
+    queues: Arc<FrameQueues>,
 }
 
 impl Ingestor {
@@ -35,12 +35,20 @@ impl Ingestor {
             stats: Mutex::new(IngestStats::new(
                 config.sensors.iter().map(|s| (s.id.as_str(), s.kind)),
             )),
-            queues: FrameQueues::new(config.ingest.queue_capacity),
+            queues: Arc::new(FrameQueues::with_sensors(
+                config.ingest.queue_capacity,
+                config.sensors.iter().map(|s| s.id.as_str()),
+            )),
         }
     }
 
     pub fn queues(&self) -> &FrameQueues {
         &self.queues
+    }
+
+    /// The queues, shared (for the `/metrics` queue-depth gauges).
+    pub fn shared_queues(&self) -> Arc<FrameQueues> {
+        self.queues.clone()
     }
 
     pub fn max_frame_bytes(&self) -> usize {
@@ -95,11 +103,12 @@ impl Ingestor {
             Ok(frame) => {
                 let id = frame.header.sensor_id.as_str().to_owned();
                 let t_ns = frame.header.t_ns;
+                let now = Instant::now();
                 self.stats
                     .lock()
                     .unwrap_or_else(PoisonError::into_inner)
-                    .count_accepted(&id, t_ns, transport, Instant::now());
-                let dropped = self.queues.push(frame);
+                    .count_accepted(&id, t_ns, transport, now);
+                let dropped = self.queues.push_at(frame, now);
                 if dropped > 0 {
                     self.stats
                         .lock()

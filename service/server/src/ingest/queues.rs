@@ -2,31 +2,65 @@
 //!
 //! Drop policy: when a sensor's queue is full the oldest frame of that sensor is dropped (and
 //! counted by the caller), so a burst from one sensor never delays or evicts another's frames.
+//! Memory stays bounded: at most `capacity` frames per sensor id, and only admitted frames
+//! (configured ids) are queued.
+//!
+//! Each frame is queued with the instant it was accepted, so the pipeline can measure the
+//! frame-to-state latency (`pinpoint_frame_to_state_seconds`).
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Condvar, Mutex, PoisonError};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use pinpoint_core::frame::Frame;
 
 #[derive(Debug)]
 pub struct FrameQueues {
     capacity: usize,
-    queues: Mutex<BTreeMap<String, VecDeque<Frame>>>,
+    queues: Mutex<BTreeMap<String, VecDeque<(Frame, Instant)>>>,
     ready: Condvar,
 }
 
 impl FrameQueues {
     pub fn new(capacity: usize) -> Self {
+        Self::with_sensors(capacity, [])
+    }
+
+    /// Queues with an (empty) entry for each of `sensors` from the start, so every configured
+    /// sensor has a depth to report before its first frame.
+    pub fn with_sensors<'a>(capacity: usize, sensors: impl IntoIterator<Item = &'a str>) -> Self {
         FrameQueues {
             capacity: capacity.max(1),
-            queues: Mutex::new(BTreeMap::new()),
+            queues: Mutex::new(
+                sensors
+                    .into_iter()
+                    .map(|id| (id.to_owned(), VecDeque::new()))
+                    .collect(),
+            ),
             ready: Condvar::new(),
         }
     }
 
-    /// Queues a frame; returns how many old frames of its sensor were dropped to make room.
+    /// Frames held per sensor at most.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Frames waiting now, per sensor id.
+    pub fn depths(&self) -> Vec<(String, usize)> {
+        let queues = self.queues.lock().unwrap_or_else(PoisonError::into_inner);
+        queues.iter().map(|(id, q)| (id.clone(), q.len())).collect()
+    }
+
+    /// Queues a frame accepted now; returns how many old frames of its sensor were dropped to
+    /// make room.
     pub fn push(&self, frame: Frame) -> u64 {
+        self.push_at(frame, Instant::now())
+    }
+
+    /// Queues a frame accepted at `accepted_at`; returns how many old frames of its sensor were
+    /// dropped to make room.
+    pub fn push_at(&self, frame: Frame, accepted_at: Instant) -> u64 {
         let mut queues = self.queues.lock().unwrap_or_else(PoisonError::into_inner);
         let q = queues
             .entry(frame.header.sensor_id.as_str().to_owned())
@@ -36,23 +70,25 @@ impl FrameQueues {
             q.pop_front();
             dropped += 1;
         }
-        q.push_back(frame);
+        q.push_back((frame, accepted_at));
         drop(queues);
         self.ready.notify_one();
         dropped
     }
 
-    /// Waits up to `timeout` for frames, then takes everything queued, merged in time order.
-    pub fn drain(&self, timeout: Duration) -> Vec<Frame> {
+    /// Waits up to `timeout` for frames, then takes everything queued, merged in time order,
+    /// each with the instant it was accepted.
+    pub fn drain(&self, timeout: Duration) -> Vec<(Frame, Instant)> {
         let queues = self.queues.lock().unwrap_or_else(PoisonError::into_inner);
         let (mut queues, _) = self
             .ready
             .wait_timeout_while(queues, timeout, |q| q.values().all(VecDeque::is_empty))
             .unwrap_or_else(PoisonError::into_inner);
-        let mut out: Vec<Frame> = queues.values_mut().flat_map(|q| q.drain(..)).collect();
+        let mut out: Vec<(Frame, Instant)> =
+            queues.values_mut().flat_map(|q| q.drain(..)).collect();
         drop(queues);
         // Stable: frames of one sensor keep their arrival order on equal times.
-        out.sort_by_key(|f| f.header.t_ns);
+        out.sort_by_key(|(f, _)| f.header.t_ns);
         out
     }
 
@@ -86,15 +122,21 @@ mod tests {
 
     #[test]
     fn full_queue_drops_the_oldest_of_that_sensor_only() {
-        let q = FrameQueues::new(2);
+        let q = FrameQueues::with_sensors(2, ["a", "c"]);
+        assert_eq!(q.depths(), [("a".into(), 0), ("c".into(), 0)]);
         assert_eq!(q.push(frame("a", 1)), 0);
         assert_eq!(q.push(frame("a", 2)), 0);
         assert_eq!(q.push(frame("b", 0)), 0);
         assert_eq!(q.push(frame("a", 3)), 1);
+        assert_eq!(
+            q.depths(),
+            [("a".into(), 2), ("b".into(), 1), ("c".into(), 0)]
+        );
         let out = q.drain(Duration::ZERO);
+        assert_eq!(q.depths()[0], ("a".into(), 0));
         let times: Vec<(String, u64)> = out
             .iter()
-            .map(|f| (f.header.sensor_id.to_string(), f.header.t_ns))
+            .map(|(f, _)| (f.header.sensor_id.to_string(), f.header.t_ns))
             .collect();
         assert_eq!(times, [("b".into(), 0), ("a".into(), 2), ("a".into(), 3)]);
         assert!(q.drain(Duration::from_millis(1)).is_empty());
