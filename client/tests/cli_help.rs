@@ -10,7 +10,7 @@ use std::process::Command;
 
 #[test]
 fn every_command_has_help() {
-    for cmd in ["state", "site", "stats", "watch", "publish"] {
+    for cmd in ["state", "site", "stats", "watch", "publish", "fetch-dem"] {
         let out = Command::new(env!("CARGO_BIN_EXE_pinpoint"))
             .args([cmd, "--help"])
             .output()
