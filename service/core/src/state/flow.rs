@@ -169,12 +169,26 @@ impl FlowStage {
             camera_to_map,
             height,
         };
-        let Some(previous) = self.previous.replace(current) else {
-            return FlowOutcome::Started("optical flow: first frame, kept for the next".into());
+        let outcome = match self.previous.take() {
+            None => FlowOutcome::Started("optical flow: first frame, kept for the next".into()),
+            Some(previous) => self.track_pair(&previous, &current, image, down_map),
         };
-        let Some(current) = self.previous.as_ref() else {
-            return FlowOutcome::Unusable("optical flow: internal state lost".into());
-        };
+        if let FlowOutcome::Tracked(fix) = &outcome {
+            self.latest = Some((**fix).clone());
+        }
+        self.previous = Some(current);
+        outcome
+    }
+
+    /// Tracks `previous` into `current` (the frame `image` just made) and solves the motion.
+    fn track_pair(
+        &self,
+        previous: &PreviousFrame,
+        current: &PreviousFrame,
+        image: &CameraImage,
+        down_map: &Vector3<f64>,
+    ) -> FlowOutcome {
+        let t_ns = current.t_ns;
         let dt_s = t_ns.saturating_sub(previous.t_ns) as f64 * 1e-9;
         if previous.sensor != current.sensor {
             return FlowOutcome::Started(format!(
@@ -239,7 +253,6 @@ impl FlowStage {
             has_height: previous.height.is_some(),
             time_to_contact_at_frame: None,
         };
-        self.latest = Some(fix.clone());
         FlowOutcome::Tracked(Box::new(fix))
     }
 }
