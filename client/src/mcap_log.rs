@@ -106,6 +106,9 @@ pub struct McapLog<W: Write + Seek = Box<dyn WriteSeek>> {
     schema_id: u16,
     /// Channel ids by (sensor id, kind).
     channels: BTreeMap<(String, &'static str), u16>,
+    /// Schema ids of other message types, by full name, and their channels by topic.
+    other_schemas: BTreeMap<String, u16>,
+    other_channels: BTreeMap<String, u16>,
     frames: u64,
 }
 
@@ -140,6 +143,8 @@ impl<W: Write + Seek> McapLog<W> {
             writer,
             schema_id,
             channels: BTreeMap::new(),
+            other_schemas: BTreeMap::new(),
+            other_channels: BTreeMap::new(),
             frames: 0,
         })
     }
@@ -186,6 +191,52 @@ impl<W: Write + Seek> McapLog<W> {
             )
             .map_err(write_error)?;
         self.frames += 1;
+        Ok(())
+    }
+
+    /// Appends one protobuf message of another Pinpoint type (`schema_name`, e.g.
+    /// `pinpoint.v1.LanderState`) on `topic`, logged at `t_ns`. The schema (the same embedded
+    /// `FileDescriptorSet`) and the channel are added on first use. [`read_frames`] skips these.
+    pub fn write_message(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        data: &[u8],
+        t_ns: u64,
+    ) -> Result<(), McapLogError> {
+        let schema_id = match self.other_schemas.get(schema_name) {
+            Some(&id) => id,
+            None => {
+                let id = self
+                    .writer
+                    .add_schema(schema_name, ENCODING, pinpoint_proto::FILE_DESCRIPTOR_SET)
+                    .map_err(write_error)?;
+                self.other_schemas.insert(schema_name.to_owned(), id);
+                id
+            }
+        };
+        let channel_id = match self.other_channels.get(topic) {
+            Some(&id) => id,
+            None => {
+                let id = self
+                    .writer
+                    .add_channel(schema_id, topic, ENCODING, &BTreeMap::new())
+                    .map_err(write_error)?;
+                self.other_channels.insert(topic.to_owned(), id);
+                id
+            }
+        };
+        self.writer
+            .write_to_known_channel(
+                &MessageHeader {
+                    channel_id,
+                    sequence: 0,
+                    log_time: t_ns,
+                    publish_time: t_ns,
+                },
+                data,
+            )
+            .map_err(write_error)?;
         Ok(())
     }
 
@@ -360,6 +411,42 @@ mod tests {
         assert_eq!(summary.channels.len(), 3);
         assert_eq!(summary.schemas.len(), 1);
         assert_eq!(summary.stats.unwrap().message_count, 4);
+    }
+
+    #[test]
+    fn other_messages_get_their_own_schema_and_channel_and_are_not_frames() {
+        let mut log = McapLog::new(Cursor::new(Vec::new())).unwrap();
+        log.write(&imu("imu0", 1_000, 1)).unwrap();
+        let state = v1::LanderState {
+            t_ns: 1_000,
+            ..Default::default()
+        };
+        for t in [1_000, 2_000] {
+            log.write_message(
+                "/pinpoint/v1/state",
+                "pinpoint.v1.LanderState",
+                &state.encode_to_vec(),
+                t,
+            )
+            .unwrap();
+        }
+        let bytes = log.finish().unwrap().into_inner();
+        assert_eq!(read_frames(&bytes).unwrap(), vec![imu("imu0", 1_000, 1)]);
+        let messages: Vec<_> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(Result::unwrap)
+            .collect();
+        assert_eq!(messages.len(), 3);
+        assert_eq!(messages[1].channel.topic, "/pinpoint/v1/state");
+        assert_eq!(messages[1].channel.id, messages[2].channel.id);
+        assert_eq!(messages[2].log_time, 2_000);
+        let schema = messages[1].channel.schema.as_ref().unwrap();
+        assert_eq!(schema.name, "pinpoint.v1.LanderState");
+        assert_eq!(schema.encoding, "protobuf");
+        assert_eq!(
+            v1::LanderState::decode(messages[1].data.as_ref()).unwrap(),
+            state
+        );
     }
 
     #[test]

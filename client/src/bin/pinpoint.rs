@@ -430,6 +430,123 @@ enum Command {
         #[arg(long, default_value = "", env = "PINPOINT_SHM_PREFIX")]
         prefix: String,
     },
+    /// Play a recording back (an MCAP file as `pinpointd --record` or `pinpoint simulate --via
+    /// mcap:OUT` writes), paced by the frames' mission time: only the pinpoint.v1.SensorFrame
+    /// channels are sent (a recording's state and sites channels are skipped), in file order.
+    Replay {
+        /// The recording (.mcap; JSON lines are read too).
+        file: PathBuf,
+        /// Transport.
+        #[arg(long, value_enum)]
+        via: Via,
+        /// Playback speed: 1 is real time, 2 twice as fast, 0 as fast as the transport takes
+        /// frames (over shm an unpaced burst can overrun pinpointd's subscriber buffers).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// As fast as possible (the same as --speed 0).
+        #[arg(long)]
+        fast: bool,
+        /// gRPC address of pinpointd (with --via grpc).
+        #[arg(long, default_value = DEFAULT_SERVER, env = "PINPOINT_SERVER")]
+        server: String,
+        /// iceoryx2 service-name prefix (with --via shm); must match pinpointd's ingest.shm_prefix.
+        #[arg(long, default_value = "", env = "PINPOINT_SHM_PREFIX")]
+        prefix: String,
+    },
+}
+
+/// When to send frames: `None` as fast as possible, or the playback speed (mission seconds per
+/// wall second) from the first frame's mission time.
+#[derive(Debug, Clone, Copy)]
+struct Pacer {
+    speed: Option<f64>,
+    start: Option<(std::time::Instant, u64)>,
+}
+
+impl Pacer {
+    fn new(speed: Option<f64>) -> Self {
+        Pacer { speed, start: None }
+    }
+
+    /// How long to wait before sending a frame of mission time `t_ns`.
+    fn delay(&mut self, t_ns: u64) -> std::time::Duration {
+        let Some(speed) = self.speed else {
+            return std::time::Duration::ZERO;
+        };
+        let (start, t0) = *self.start.get_or_insert((std::time::Instant::now(), t_ns));
+        let mission_s = t_ns.saturating_sub(t0) as f64 * 1e-9 / speed;
+        let due = start + std::time::Duration::from_secs_f64(mission_s);
+        due.saturating_duration_since(std::time::Instant::now())
+    }
+}
+
+fn frame_t_ns(f: &v1::SensorFrame) -> u64 {
+    pinpoint_proto::convert::wire::wire_header(f).map_or(0, |h| h.t_ns)
+}
+
+/// `publish` and `replay` over gRPC: one `Publish` stream, paced by `pacer`.
+async fn send_grpc(
+    server: &str,
+    frames: Vec<v1::SensorFrame>,
+    mut pacer: Pacer,
+) -> Result<(), Failure> {
+    let mut publisher = GrpcPublisher::connect(server).await?;
+    let summary = if pacer.speed.is_none() {
+        publisher.publish(frames).await?
+    } else {
+        let (tx, rx) = tokio::sync::mpsc::channel(64);
+        let feeder = tokio::spawn(async move {
+            for f in frames {
+                tokio::time::sleep(pacer.delay(frame_t_ns(&f))).await;
+                if tx.send(f).await.is_err() {
+                    break;
+                }
+            }
+        });
+        let summary = publisher.publish_stream(rx).await;
+        feeder.abort();
+        summary?
+    };
+    print_summary(&summary);
+    if summary.rejected > 0 {
+        return Err(fail(
+            1,
+            format!("{} frame(s) rejected by pinpointd", summary.rejected),
+        ));
+    }
+    Ok(())
+}
+
+/// `publish` and `replay` over iceoryx2, paced by `pacer`.
+fn send_shm(prefix: &str, frames: &[v1::SensorFrame], mut pacer: Pacer) -> Result<(), Failure> {
+    let publisher = ShmPublisher::new(prefix).map_err(|e| fail(3, e.to_string()))?;
+    let mut unheard = 0usize;
+    for (i, f) in frames.iter().enumerate() {
+        std::thread::sleep(pacer.delay(frame_t_ns(f)));
+        let reached = publisher
+            .publish(f)
+            .map_err(|e| fail(2, format!("frame {i}: {e}")))?;
+        if reached == 0 {
+            unheard += 1;
+        }
+    }
+    // Stay until pinpointd has mapped this process's samples.
+    publisher.linger(SHM_LINGER);
+    if unheard > 0 {
+        return Err(fail(
+            3,
+            format!(
+                "{unheard} of {} frame(s) reached no subscriber: is pinpointd running with ingest.shm_prefix = {prefix:?}?",
+                frames.len()
+            ),
+        ));
+    }
+    // pinpointd validates shared-memory frames itself; see `pinpoint stats`.
+    println!(
+        "sent {} frame(s) over iceoryx2 (prefix {prefix:?}); pinpointd counts accepted and rejected frames in `pinpoint stats`",
+        frames.len()
+    );
+    Ok(())
 }
 
 /// `watch --via shm`: the newest state at most `rate_hz` times a second.
@@ -1166,48 +1283,31 @@ async fn run(cli: Cli) -> Result<(), Failure> {
         } => {
             let frames = read_frames(&file)?;
             match via {
-                Via::Grpc => {
-                    let summary = GrpcPublisher::connect(&server)
-                        .await?
-                        .publish(frames)
-                        .await?;
-                    print_summary(&summary);
-                    if summary.rejected > 0 {
-                        return Err(fail(
-                            1,
-                            format!("{} frame(s) rejected by pinpointd", summary.rejected),
-                        ));
-                    }
-                }
-                Via::Shm => {
-                    let publisher =
-                        ShmPublisher::new(&prefix).map_err(|e| fail(3, e.to_string()))?;
-                    let mut unheard = 0usize;
-                    for (i, f) in frames.iter().enumerate() {
-                        let reached = publisher
-                            .publish(f)
-                            .map_err(|e| fail(2, format!("frame {i}: {e}")))?;
-                        if reached == 0 {
-                            unheard += 1;
-                        }
-                    }
-                    // Stay until pinpointd has mapped this process's samples.
-                    publisher.linger(SHM_LINGER);
-                    if unheard > 0 {
-                        return Err(fail(
-                            3,
-                            format!(
-                                "{unheard} of {} frame(s) reached no subscriber: is pinpointd running with ingest.shm_prefix = {prefix:?}?",
-                                frames.len()
-                            ),
-                        ));
-                    }
-                    // pinpointd validates shared-memory frames itself; see `pinpoint stats`.
-                    println!(
-                        "sent {} frame(s) over iceoryx2 (prefix {prefix:?}); pinpointd counts accepted and rejected frames in `pinpoint stats`",
-                        frames.len()
-                    );
-                }
+                Via::Grpc => send_grpc(&server, frames, Pacer::new(None)).await?,
+                Via::Shm => send_shm(&prefix, &frames, Pacer::new(None))?,
+            }
+        }
+        Command::Replay {
+            file,
+            via,
+            speed,
+            fast,
+            server,
+            prefix,
+        } => {
+            if !(speed.is_finite() && speed >= 0.0) {
+                return Err(fail(
+                    2,
+                    format!(
+                        "--speed must be 0 (as fast as possible) or a positive factor, got {speed}"
+                    ),
+                ));
+            }
+            let pacer = Pacer::new((!fast && speed > 0.0).then_some(speed));
+            let frames = read_frames(&file)?;
+            match via {
+                Via::Grpc => send_grpc(&server, frames, pacer).await?,
+                Via::Shm => send_shm(&prefix, &frames, pacer)?,
             }
         }
     }

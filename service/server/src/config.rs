@@ -220,6 +220,15 @@ impl Default for StateConfig {
     }
 }
 
+/// What `dem.fusion_period_s` counts (see [`DemConfig::fusion_clock`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FusionClock {
+    #[default]
+    Wall,
+    Mission,
+}
+
 /// The rolling DEM (`pinpoint_core::terrain::rolling`): a `rows x cols` window that starts
 /// centred on a map point and then follows the lander, refined as it descends, fused by the
 /// paper's MRF on a worker thread every `fusion_period_s`.
@@ -335,6 +344,13 @@ pub struct DemConfig {
     pub image_weight: f64,
     /// Seconds between fusions (each runs on the fusion worker thread).
     pub fusion_period_s: f64,
+    /// What `fusion_period_s` counts: `wall` (the default: wall-clock seconds, the pipeline
+    /// never waits for a fusion) or `mission` (frame time: a fusion of the data before each
+    /// multiple of the period, run before the first frame at or past it, and waited for). With
+    /// `mission` the DEM and sites are a function of the frames alone, so a replay of a
+    /// recording gives the same map as the live run (no skipped slots; the pipeline stalls for
+    /// each solve, so ingest queues need room).
+    pub fusion_clock: FusionClock,
     /// Most CG iterations of one fusion (the solve stops at a relative residual of 1e-6).
     pub fusion_max_iterations: usize,
     /// An orbital DEM (GeoTIFF, in the map frame: its georeferencing east/north in metres)
@@ -403,6 +419,7 @@ impl Default for DemConfig {
             lidar_weight: 0.9,
             image_weight: 0.1,
             fusion_period_s: 0.5,
+            fusion_clock: FusionClock::Wall,
             fusion_max_iterations: 300,
             prior_geotiff: None,
             prior_band: 0,

@@ -133,6 +133,11 @@ impl FusionWorker {
     pub fn try_result(&self) -> Option<FusionOutcome> {
         self.results.try_recv().ok()
     }
+
+    /// Waits for the running fusion's outcome; `None` when the thread has gone.
+    pub fn wait_result(&self) -> Option<FusionOutcome> {
+        self.results.recv().ok()
+    }
 }
 
 impl Drop for FusionWorker {

@@ -3,6 +3,7 @@
 //! - [`config`]: TOML config and defaults;
 //! - [`ingest`]: iceoryx2 and gRPC ingest, validation, counters, per-sensor queues;
 //! - [`pipeline`]: the stage owners and the snapshot publisher;
+//! - [`record`]: `--record FILE.mcap`, the MCAP writer thread;
 //! - [`fusion`]: the DEM fusion worker thread;
 //! - [`snapshot`]: what queries read;
 //! - [`api`]: gRPC `Perception`, HTTP JSON/SSE, Prometheus;
@@ -15,5 +16,6 @@ pub mod demo;
 pub mod fusion;
 pub mod ingest;
 pub mod pipeline;
+pub mod record;
 pub mod server;
 pub mod snapshot;

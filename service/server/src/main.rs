@@ -39,6 +39,11 @@ struct Args {
     /// Run with built-in simulated acquisition publishing over iceoryx2.
     #[arg(long)]
     demo: bool,
+    /// Record every accepted frame, each published state and the ranked sites when they change
+    /// to this MCAP file (created or truncated; finished on SIGINT/SIGTERM). Replay it with
+    /// `pinpoint replay FILE.mcap --via shm|grpc`.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
     /// Print the effective config as TOML and exit.
     #[arg(long)]
     print_config: bool,
@@ -114,15 +119,21 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let result = runtime.block_on(server::run(config, args.demo, termination(), |bound| {
-        let mut out = std::io::stdout().lock();
-        let _ = writeln!(
-            out,
-            "pinpointd listening grpc={} http={}",
-            bound.grpc, bound.http
-        );
-        let _ = out.flush();
-    }));
+    let result = runtime.block_on(server::run(
+        config,
+        args.demo,
+        args.record.as_deref(),
+        termination(),
+        |bound| {
+            let mut out = std::io::stdout().lock();
+            let _ = writeln!(
+                out,
+                "pinpointd listening grpc={} http={}",
+                bound.grpc, bound.http
+            );
+            let _ = out.flush();
+        },
+    ));
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -34,7 +34,7 @@ use pinpoint_core::terrain::rolling::{RollingDem, RollingError};
 use crate::api::metrics::{Stage, Telemetry};
 use crate::api::shm_sites::ShmSitesPublisher;
 use crate::api::shm_state::ShmStatePublisher;
-use crate::config::{Config, ConfigError};
+use crate::config::{Config, ConfigError, FusionClock};
 use crate::fusion::{FusionOutcome, FusionWorker, HazardJob};
 use crate::ingest::Ingestor;
 use crate::snapshot::{DemStats, HazardSnapshot, Snapshot};
@@ -46,6 +46,10 @@ pub struct Stages {
     dem: RollingDem,
     /// New LIDAR or camera data since the last fusion was handed out.
     dem_dirty: bool,
+    /// `dem.fusion_clock = "mission"`: the period in frame time, and the period slot of the
+    /// newest frame seen.
+    mission_period_ns: Option<u64>,
+    mission_slot: Option<u64>,
     fusion_period: Duration,
     worker: Option<FusionWorker>,
     in_flight: bool,
@@ -79,6 +83,9 @@ impl Stages {
             dem,
             dem_dirty: false,
             fusion_period: Duration::from_secs_f64(config.dem.fusion_period_s),
+            mission_period_ns: (config.dem.fusion_clock == FusionClock::Mission)
+                .then(|| ((config.dem.fusion_period_s * 1e9) as u64).max(1)),
+            mission_slot: None,
             worker: None,
             in_flight: false,
             last_dispatch: None,
@@ -116,6 +123,13 @@ impl Stages {
 
     /// Feeds one frame accepted at ingest at `accepted_at` (for the frame-to-state latency).
     pub fn process_at(&mut self, frame: &Frame, accepted_at: Option<Instant>) {
+        if let Some(period) = self.mission_period_ns {
+            let slot = frame.header.t_ns / period;
+            if self.mission_slot.is_some_and(|s| slot > s) && self.dem_dirty {
+                self.fuse_and_wait();
+            }
+            self.mission_slot = Some(self.mission_slot.map_or(slot, |s| s.max(slot)));
+        }
         self.frames_processed += 1;
         let start = Instant::now();
         self.estimator.process(frame);
@@ -198,6 +212,31 @@ impl Stages {
     /// a fused map (or a fusion failure) arrived, i.e. the next snapshot changes. `now` is the
     /// pipeline's wall clock.
     pub fn poll_fusion(&mut self, now: Instant) -> bool {
+        if self.mission_period_ns.is_some() {
+            // Fusions run in `process_at`, on frame time.
+            return false;
+        }
+        self.dispatch_fusion(now)
+    }
+
+    /// `dem.fusion_clock = "mission"`: fuses the data so far and waits for the outcome.
+    fn fuse_and_wait(&mut self) {
+        self.last_dispatch = None;
+        self.dispatch_fusion(Instant::now());
+        if self.in_flight {
+            let outcome = self.worker.as_ref().and_then(FusionWorker::wait_result);
+            self.in_flight = false;
+            match outcome {
+                Some(outcome) => self.finish(outcome),
+                None => {
+                    self.worker = None;
+                    self.fail("the fusion thread stopped; restarting it".into());
+                }
+            }
+        }
+    }
+
+    fn dispatch_fusion(&mut self, now: Instant) -> bool {
         let mut changed = false;
         if self.in_flight
             && let Some(outcome) = self.worker.as_ref().and_then(FusionWorker::try_result)
@@ -444,6 +483,9 @@ impl Pipeline {
                         let previous = snapshots.borrow().clone();
                         let next = Arc::new(stages.snapshot(&previous));
                         snapshots.send_replace(next.clone());
+                        if let Some(r) = ingestor.recorder() {
+                            r.snapshot(&next);
+                        }
                         if let Some(out) = state_out.as_mut() {
                             out.publish(&next);
                         }
@@ -501,6 +543,71 @@ mod tests {
                 extrinsics: Isometry3::identity(),
             }),
         )
+    }
+
+    #[test]
+    fn with_the_mission_clock_a_fusion_runs_before_the_first_frame_of_the_next_period() {
+        let mut config = Config::default();
+        config.dem.rows = 64;
+        config.dem.cols = 64;
+        config.dem.fusion_clock = FusionClock::Mission;
+        config.dem.fusion_period_s = 0.5;
+        let mut stages = Stages::new(&config).unwrap_or_else(|e| panic!("{e}"));
+        let initial = stages.initial_snapshot();
+        stages.process(&frame(
+            "star0",
+            1_000_000,
+            Payload::StarTracker(StarTrackerFix {
+                attitude: UnitQuaternion::identity(),
+                sigma_rad: 1e-4,
+            }),
+        ));
+        stages.process(&frame(
+            "nav0",
+            1_000_000,
+            Payload::NavFix(NavFix {
+                position_map_m: Vector3::new(3.0, -4.0, 100.0),
+                sigma_m: Vector3::new(1.0, 1.0, 1.0),
+            }),
+        ));
+        let points: Vec<Point3<f32>> = (0..400)
+            .map(|i| Point3::new((i % 20) as f32 - 10.0, (i / 20) as f32 - 10.0, -98.0))
+            .collect();
+        stages.process(&frame(
+            "lidar0",
+            2_000_000,
+            Payload::Lidar(LidarScan {
+                extrinsics: Isometry3::identity(),
+                data: LidarData::Points(points),
+            }),
+        ));
+        // The wall clock never fuses in this mode.
+        assert!(!stages.poll_fusion(Instant::now() + Duration::from_secs(10)));
+        assert!(stages.snapshot(&initial).dem.is_err());
+        // A frame in the same period: still no fusion.
+        stages.process(&frame(
+            "star0",
+            400_000_000,
+            Payload::StarTracker(StarTrackerFix {
+                attitude: UnitQuaternion::identity(),
+                sigma_rad: 1e-4,
+            }),
+        ));
+        assert_eq!(stages.snapshot(&initial).dem_stats.fusions_completed, 0);
+        // The first frame of the next period: the fusion has run, and was waited for.
+        stages.process(&frame(
+            "star0",
+            500_000_000,
+            Payload::StarTracker(StarTrackerFix {
+                attitude: UnitQuaternion::identity(),
+                sigma_rad: 1e-4,
+            }),
+        ));
+        let s = stages.snapshot(&initial);
+        assert_eq!(s.dem_stats.fusions_completed, 1);
+        assert!(!stages.fusion_in_flight());
+        let dem = s.dem.unwrap_or_else(|e| panic!("{}", e.reason));
+        assert_eq!(dem.t_ns, 2_000_000);
     }
 
     #[test]

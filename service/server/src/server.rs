@@ -22,6 +22,7 @@ use crate::ingest::Ingestor;
 use crate::ingest::grpc::IngestService;
 use crate::ingest::shm::ShmIngest;
 use crate::pipeline::{Pipeline, ShmOutputs, Stages};
+use crate::record::Recorder;
 
 /// How long shutdown waits for the servers to finish in-flight requests.
 const DRAIN_TIMEOUT: Duration = Duration::from_secs(5);
@@ -34,15 +35,26 @@ pub struct Bound {
 }
 
 /// Runs pinpointd until `stop` resolves. `on_bound` is called once both ports are bound and
-/// the service is ready.
+/// the service is ready. With `record`, accepted frames and the outputs are recorded there
+/// (MCAP; see [`crate::record`]); the file is finished on shutdown.
 pub async fn run(
     config: Config,
     demo: bool,
+    record: Option<&std::path::Path>,
     stop: impl Future<Output = ()>,
     on_bound: impl FnOnce(Bound),
 ) -> anyhow::Result<()> {
     config.validate()?;
     let ingestor = Arc::new(Ingestor::new(&config));
+    let recorder = match record {
+        Some(path) => {
+            let r = Recorder::create(path)?;
+            ingestor.record_to(r.clone());
+            tracing::info!("recording to {}", path.display());
+            Some(r)
+        }
+        None => None,
+    };
     let stages = Stages::new(&config)?;
     let (snapshot_tx, snapshot_rx) = watch::channel(Arc::new(stages.initial_snapshot()));
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
@@ -182,6 +194,9 @@ pub async fn run(
             s.join();
         }
         pipeline.join();
+        if let Some(r) = recorder {
+            r.finish();
+        }
     })
     .await
     .context("joining worker threads")?;

@@ -286,7 +286,10 @@ async fn get_dem(State(s): State<ApiState>, Query(q): Query<HashMap<String, Stri
 }
 
 async fn metrics(State(s): State<ApiState>) -> Response {
-    let body = super::metrics::render(&s.stats(), &s.snapshot());
+    let mut body = super::metrics::render(&s.stats(), &s.snapshot());
+    if let Some(r) = s.ingestor.recorder() {
+        body.push_str(&r.metrics());
+    }
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], body).into_response()
 }
 

@@ -7,7 +7,7 @@ pub mod queues;
 pub mod shm;
 pub mod stats;
 
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Mutex, OnceLock, PoisonError};
 use std::time::Instant;
 
 use prost::Message;
@@ -26,6 +26,8 @@ pub struct Ingestor {
     gate: Mutex<FrameGate>,
     stats: Mutex<IngestStats>,
     queues: Arc<FrameQueues>,
+    /// `--record`: accepted frames are copied here.
+    recorder: OnceLock<Arc<crate::record::Recorder>>,
 }
 
 impl Ingestor {
@@ -39,7 +41,18 @@ impl Ingestor {
                 config.ingest.queue_capacity,
                 config.sensors.iter().map(|s| s.id.as_str()),
             )),
+            recorder: OnceLock::new(),
         }
+    }
+
+    /// Copies every frame accepted from now on to `recorder` (once; later calls do nothing).
+    pub fn record_to(&self, recorder: Arc<crate::record::Recorder>) {
+        let _ = self.recorder.set(recorder);
+    }
+
+    /// The `--record` recorder, if any.
+    pub fn recorder(&self) -> Option<&Arc<crate::record::Recorder>> {
+        self.recorder.get()
     }
 
     pub fn queues(&self) -> &FrameQueues {
@@ -104,6 +117,9 @@ impl Ingestor {
                 let id = frame.header.sensor_id.as_str().to_owned();
                 let t_ns = frame.header.t_ns;
                 let now = Instant::now();
+                if let Some(r) = self.recorder.get() {
+                    r.frame(&frame);
+                }
                 self.stats
                     .lock()
                     .unwrap_or_else(PoisonError::into_inner)

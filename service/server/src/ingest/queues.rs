@@ -9,15 +9,22 @@
 //! frame-to-state latency (`pinpoint_frame_to_state_seconds`).
 
 use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use pinpoint_core::frame::Frame;
 
+/// A queued frame, the instant it was accepted and its push order.
+type Queued = (Frame, Instant, u64);
+
 #[derive(Debug)]
 pub struct FrameQueues {
     capacity: usize,
-    queues: Mutex<BTreeMap<String, VecDeque<(Frame, Instant)>>>,
+    /// Each frame with its acceptance instant and its push order (across sensors).
+    queues: Mutex<BTreeMap<String, VecDeque<Queued>>>,
+    /// The next push order number (taken under the `queues` lock).
+    pushed: AtomicU64,
     ready: Condvar,
 }
 
@@ -37,6 +44,7 @@ impl FrameQueues {
                     .map(|id| (id.to_owned(), VecDeque::new()))
                     .collect(),
             ),
+            pushed: AtomicU64::new(0),
             ready: Condvar::new(),
         }
     }
@@ -70,7 +78,8 @@ impl FrameQueues {
             q.pop_front();
             dropped += 1;
         }
-        q.push_back((frame, accepted_at));
+        let order = self.pushed.fetch_add(1, Ordering::Relaxed);
+        q.push_back((frame, accepted_at, order));
         drop(queues);
         self.ready.notify_one();
         dropped
@@ -84,12 +93,12 @@ impl FrameQueues {
             .ready
             .wait_timeout_while(queues, timeout, |q| q.values().all(VecDeque::is_empty))
             .unwrap_or_else(PoisonError::into_inner);
-        let mut out: Vec<(Frame, Instant)> =
-            queues.values_mut().flat_map(|q| q.drain(..)).collect();
+        let mut out: Vec<Queued> = queues.values_mut().flat_map(|q| q.drain(..)).collect();
         drop(queues);
-        // Stable: frames of one sensor keep their arrival order on equal times.
-        out.sort_by_key(|(f, _)| f.header.t_ns);
-        out
+        // Frames of equal time keep their arrival order (also across sensors), so a time-ordered
+        // stream is processed in the same order however it is split into drains.
+        out.sort_by_key(|(f, _, order)| (f.header.t_ns, *order));
+        out.into_iter().map(|(f, at, _)| (f, at)).collect()
     }
 
     /// Wakes a waiting [`FrameQueues::drain`] (used at shutdown).
