@@ -11,6 +11,7 @@
 //! The `pinpoint` CLI (src/bin/pinpoint.rs) is built on these.
 
 pub mod bench;
+pub mod bench_e2e;
 pub mod bench_flow;
 pub mod bench_hazard;
 pub mod bench_state;

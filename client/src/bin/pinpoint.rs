@@ -80,6 +80,26 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The default scenario through a pinpointd child, once over iceoryx2 and once over gRPC:
+    /// per-stage p50/p99 latencies, frame-to-site latency, ingest throughput, GetLandingSite
+    /// latency under concurrent clients, peak memory. Prints JSON. Build with --release.
+    E2e {
+        /// The pinpointd binary (default: the one next to this executable).
+        #[arg(long, value_name = "PATH")]
+        pinpointd: Option<std::path::PathBuf>,
+        /// Mission time fed per run, s (default: the scenario's default duration).
+        #[arg(long, value_name = "S")]
+        duration_s: Option<f64>,
+        /// Concurrent GetLandingSite clients.
+        #[arg(long, default_value_t = 100)]
+        clients: usize,
+        /// GetLandingSite requests in total, over all clients.
+        #[arg(long, default_value_t = 2000)]
+        requests: usize,
+        /// Print JSON (the only format; accepted for symmetry with the other commands).
+        #[arg(long)]
+        json: bool,
+    },
     /// Hazard layers of a 1024^2 DEM at 0.25 m, the top 5 sites, and a 500 m rover egress on
     /// 2048^2 at 0.5 m, on simulated landing-site terrain, one thread; with gdal-bin, gdaldem
     /// slope on the same DEM (agreement and speed ratio). Prints JSON. Build with --release.
@@ -1143,6 +1163,24 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             let answer = pinpoint_client::plan_cmd::run(&args)
                 .map_err(|e| fail(e.exit_code(), e.to_string()))?;
             println!("{answer}");
+        }
+        Command::Bench(BenchCommand::E2e {
+            pinpointd,
+            duration_s,
+            clients,
+            requests,
+            json: _,
+        }) => {
+            let args = pinpoint_client::bench_e2e::E2eArgs {
+                pinpointd,
+                duration_s,
+                clients,
+                requests,
+            };
+            let figures = pinpoint_client::bench_e2e::run(&args)
+                .await
+                .map_err(|e| fail(1, e))?;
+            println!("{figures:#}");
         }
         Command::Bench(BenchCommand::Hazard {
             seed,
