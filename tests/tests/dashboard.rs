@@ -225,11 +225,9 @@ async fn the_dashboard_shows_the_descent_live_in_headless_chromium() {
     };
     let started = Instant::now();
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
-    // A rover egress short enough for the demo's rolling window, as in tests/sites.rs, so that
-    // the demo has a chosen site with a path.
+    // The default 500 m rover egress (planned on the regional map), five ranked sites.
     let config = dir.path().join("pinpoint.toml");
-    std::fs::write(&config, "[hazard]\negress_m = 60.0\ntop_k = 5\n")
-        .unwrap_or_else(|e| panic!("{e}"));
+    std::fs::write(&config, "[hazard]\ntop_k = 5\n").unwrap_or_else(|e| panic!("{e}"));
     let config = config.display().to_string();
     let pd = Pinpointd::start("dashboard", &["--demo", "--config", &config]);
 

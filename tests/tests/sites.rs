@@ -1,5 +1,6 @@
-//! Landing sites end to end: `pinpointd --demo` with a rover egress short enough for the
-//! rolling window (`hazard.egress_m = 60`), over real gRPC and HTTP: ranked sites, their
+//! Landing sites end to end: `pinpointd --demo` with the default 500 m rover egress, planned
+//! on the regional map (the demo gives it the simulator's orbital map) because the zoomed-in
+//! hazard window is too small to hold the drive; over real gRPC and HTTP: ranked sites, their
 //! egress paths, WatchSites, and the bad requests.
 
 #![allow(clippy::panic, clippy::indexing_slicing)]
@@ -16,7 +17,7 @@ async fn sites_egress_paths_and_the_stream_come_from_the_fused_map() {
     let config = dir.path().join("pinpoint.toml");
     std::fs::write(
         &config,
-        "[hazard]\negress_m = 60.0\ntop_k = 3\nsun_azimuth_deg = 120.0\nsun_elevation_deg = 20.0\n",
+        "[hazard]\ntop_k = 3\nsun_azimuth_deg = 120.0\nsun_elevation_deg = 20.0\n",
     )
     .unwrap_or_else(|e| panic!("{e}"));
     let config = config.display().to_string();
@@ -47,7 +48,7 @@ async fn sites_egress_paths_and_the_stream_come_from_the_fused_map() {
         .unwrap_or_else(|| panic!("no geometry"));
     for s in &sites.sites {
         assert!(s.slope_rad.to_degrees() <= 10.0);
-        assert!(s.egress_length_m >= 60.0, "egress {} m", s.egress_length_m);
+        assert!(s.egress_length_m >= 500.0, "egress {} m", s.egress_length_m);
         let p = s
             .position_map_m
             .as_ref()
@@ -64,7 +65,7 @@ async fn sites_egress_paths_and_the_stream_come_from_the_fused_map() {
         .await
         .unwrap_or_else(|e| panic!("GetEgressPath 0: {e}"));
     assert!(path.waypoints_map_m.len() >= 2);
-    assert!(path.reach_m >= 60.0 - 1e-6 && path.length_m >= path.reach_m - 1e-6);
+    assert!(path.reach_m >= 500.0 - 1e-6 && path.length_m >= path.reach_m - 1e-6);
     let err = client
         .clone()
         .egress_path(99)

@@ -360,6 +360,43 @@ pub struct DemConfig {
     pub prior_band: usize,
     /// The prior's data weight per cell, against `lidar_weight` per LIDAR return.
     pub prior_weight: f64,
+    /// The regional map the rover egress is planned on.
+    pub regional: RegionalConfig,
+}
+
+/// The regional map: a second rolling DEM at one coarse cell size that never zooms in, fed the
+/// same LIDAR returns as the hazard window and, where configured, an orbital DEM. The rover
+/// egress (`hazard.egress_m`, hundreds of metres) is planned on it whenever the zoomed-in
+/// hazard window is too small to hold the drive.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RegionalConfig {
+    pub enabled: bool,
+    pub cell_size_m: f64,
+    pub rows: usize,
+    pub cols: usize,
+    /// The regional map is fused with every `fuse_every`-th fusion of the hazard window.
+    pub fuse_every: u32,
+    /// An orbital DEM (GeoTIFF in the map frame) for this map, weighted `prior_weight` per
+    /// cell; none by default (`pinpointd --demo` then uses the simulator's orbital map).
+    pub prior_geotiff: Option<std::path::PathBuf>,
+    pub prior_band: usize,
+    pub prior_weight: f64,
+}
+
+impl Default for RegionalConfig {
+    fn default() -> Self {
+        RegionalConfig {
+            enabled: true,
+            cell_size_m: 4.0,
+            rows: 384,
+            cols: 384,
+            fuse_every: 4,
+            prior_geotiff: None,
+            prior_band: 0,
+            prior_weight: 0.5,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -424,8 +461,41 @@ impl Default for DemConfig {
             prior_geotiff: None,
             prior_band: 0,
             prior_weight: 0.01,
+            regional: RegionalConfig::default(),
         }
     }
+}
+
+/// A prior DEM GeoTIFF's band, nodata as NaN; errors name `section`'s keys.
+fn read_prior(
+    path: &std::path::Path,
+    band_index: usize,
+    section: &str,
+) -> Result<pinpoint_core::terrain::rolling::PriorDem, ConfigError> {
+    let raster = pinpoint_sim::io::read_geotiff(path)
+        .map_err(|e| ConfigError::Invalid(format!("{section}.prior_geotiff: {e}")))?;
+    let bands = raster.bands.len();
+    let band = raster.band(band_index).ok_or_else(|| {
+        ConfigError::Invalid(format!(
+            "{section}.prior_band: {} has no band {band_index} (it has {bands}; bands count from 0)",
+            path.display(),
+        ))
+    })?;
+    let nodata = raster.nodata;
+    let elevation_m = band
+        .iter()
+        .map(|&v| {
+            if nodata.is_some_and(|n| f64::from(v) == n) {
+                f32::NAN
+            } else {
+                v
+            }
+        })
+        .collect();
+    Ok(pinpoint_core::terrain::rolling::PriorDem {
+        geometry: raster.geometry,
+        elevation_m,
+    })
 }
 
 fn sensor(id: &str, kind: SensorKind, stale_after_s: f64) -> SensorConfig {
@@ -555,6 +625,31 @@ impl Config {
         )
         .map_err(|e| ConfigError::Invalid(format!("dem: {e}")))?;
         self.prior_dem()?;
+        let r = &d.regional;
+        if r.enabled {
+            if r.fuse_every == 0 {
+                return bad("dem.regional.fuse_every must be at least 1".into());
+            }
+            if !(r.prior_weight.is_finite() && r.prior_weight > 0.0) {
+                return bad(format!(
+                    "dem.regional.prior_weight must be a finite number > 0, got {}",
+                    r.prior_weight
+                ));
+            }
+            if r.rows < 2 || r.cols < 2 {
+                return bad(format!(
+                    "dem.regional.rows and dem.regional.cols must be at least 2, got {} x {}",
+                    r.rows, r.cols
+                ));
+            }
+            pinpoint_core::terrain::rolling::RollingDem::new(
+                self.regional_dem_config(),
+                d.centre_east_m,
+                d.centre_north_m,
+            )
+            .map_err(|e| ConfigError::Invalid(format!("dem.regional: {e}")))?;
+            self.regional_prior_dem()?;
+        }
         let st = &self.state;
         for (field, value) in [
             ("sun_azimuth_deg", st.sun_azimuth_deg),
@@ -635,41 +730,42 @@ impl Config {
         }
     }
 
+    /// The regional map's rolling-DEM config: one cell size (no zoom-in), the hazard
+    /// window's MRF weights and outlier rejection.
+    pub fn regional_dem_config(&self) -> RollingDemConfig {
+        let r = &self.dem.regional;
+        RollingDemConfig {
+            rows: r.rows,
+            cols: r.cols,
+            max_cell_size_m: r.cell_size_m,
+            min_cell_size_m: r.cell_size_m,
+            recentre_margin_cells: (r.rows.min(r.cols) / 8).max(1),
+            prior_weight: r.prior_weight,
+            ..self.rolling_dem_config()
+        }
+    }
+
     /// The prior DEM of `dem.prior_geotiff`, read and checked; `None` when none is configured.
     pub fn prior_dem(
         &self,
     ) -> Result<Option<pinpoint_core::terrain::rolling::PriorDem>, ConfigError> {
         let d = &self.dem;
-        let Some(path) = &d.prior_geotiff else {
-            return Ok(None);
-        };
-        let raster = pinpoint_sim::io::read_geotiff(path)
-            .map_err(|e| ConfigError::Invalid(format!("dem.prior_geotiff: {e}")))?;
-        let bands = raster.bands.len();
-        let band = raster.band(d.prior_band).ok_or_else(|| {
-            ConfigError::Invalid(format!(
-                "dem.prior_band: {} has no band {} (it has {bands}; bands count from 0)",
-                path.display(),
-                d.prior_band
-            ))
-        })?;
-        let nodata = raster.nodata;
-        let elevation_m = band
-            .iter()
-            .map(|&v| {
-                if nodata.is_some_and(|n| f64::from(v) == n) {
-                    f32::NAN
-                } else {
-                    v
-                }
-            })
-            .collect();
-        Ok(Some(pinpoint_core::terrain::rolling::PriorDem {
-            geometry: raster.geometry,
-            elevation_m,
-        }))
+        match &d.prior_geotiff {
+            Some(path) => read_prior(path, d.prior_band, "dem").map(Some),
+            None => Ok(None),
+        }
     }
 
+    /// The orbital DEM of `dem.regional.prior_geotiff`; `None` when none is configured.
+    pub fn regional_prior_dem(
+        &self,
+    ) -> Result<Option<pinpoint_core::terrain::rolling::PriorDem>, ConfigError> {
+        let r = &self.dem.regional;
+        match &r.prior_geotiff {
+            Some(path) => read_prior(path, r.prior_band, "dem.regional").map(Some),
+            None => Ok(None),
+        }
+    }
     /// The window's first grid (coarsest level, centred on the configured point).
     pub fn dem_geometry(&self) -> Result<GridGeometry, ConfigError> {
         let d = &self.dem;

@@ -10,7 +10,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 
 use pinpoint_client::ShmPublisher;
+use pinpoint_core::terrain::grid::GridGeometry;
+use pinpoint_core::terrain::rolling::PriorDem;
 use pinpoint_proto::convert::to_wire::frame_to_wire;
+use pinpoint_sim::orbital::OrbitalParams;
 use pinpoint_sim::{DemoConfig, DemoSim};
 
 use crate::config::Config;
@@ -23,10 +26,60 @@ pub struct Demo {
     handle: JoinHandle<()>,
 }
 
+/// The simulated world, built and checked against the config, not yet publishing.
+pub struct PreparedDemo {
+    sim: DemoSim,
+    prefix: String,
+}
+
+impl std::fmt::Debug for PreparedDemo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PreparedDemo")
+            .field("prefix", &self.prefix)
+            .finish_non_exhaustive()
+    }
+}
+
+impl PreparedDemo {
+    /// The simulator's orbital map of its world ([`pinpoint_sim::orbital`]), on cells of
+    /// `cell_size_m`, covering the whole descent track with `margin_m` around it: what the
+    /// regional map gets in place of the orbital DEM a mission would load.
+    pub fn orbital_prior(&self, cell_size_m: f64, margin_m: f64) -> anyhow::Result<PriorDem> {
+        let d = &self.sim.config().descent;
+        let (a, b) = (d.start_position_map_m, d.end_position_map_m);
+        let (east_lo, east_hi) = (a.x.min(b.x) - margin_m, a.x.max(b.x) + margin_m);
+        let (north_lo, north_hi) = (a.y.min(b.y) - margin_m, a.y.max(b.y) + margin_m);
+        let cols = ((east_hi - east_lo) / cell_size_m).ceil().max(1.0) as usize;
+        let rows = ((north_hi - north_lo) / cell_size_m).ceil().max(1.0) as usize;
+        let geometry =
+            GridGeometry::new(east_lo, north_hi, cell_size_m, rows, cols).context("orbital map")?;
+        let elevation_m = pinpoint_sim::orbital::orbital_dem(
+            self.sim.terrain(),
+            &geometry,
+            &OrbitalParams::default(),
+            self.sim.config().seed,
+        );
+        Ok(PriorDem {
+            geometry,
+            elevation_m,
+        })
+    }
+
+    /// Starts publishing.
+    pub fn start(self, stop: Arc<AtomicBool>) -> anyhow::Result<Demo> {
+        let PreparedDemo { sim, prefix } = self;
+        let handle = std::thread::Builder::new()
+            .name("demo-acquisition".into())
+            .spawn(move || run(sim, &prefix, &stop))
+            .context("cannot start the demo thread")?;
+        Ok(Demo { handle })
+    }
+}
+
 impl Demo {
-    /// Starts the simulated acquisition. Fails when the config does not accept the simulated
+    /// Builds the simulated world. Fails when the config does not accept the simulated
     /// sensors or shared-memory ingest is off.
-    pub fn start(config: &Config, stop: Arc<AtomicBool>) -> anyhow::Result<Self> {
+    pub fn prepare(config: &Config) -> anyhow::Result<PreparedDemo> {
         if !config.ingest.shm_enabled {
             bail!("--demo publishes over iceoryx2, but ingest.shm_enabled is false");
         }
@@ -43,12 +96,10 @@ impl Demo {
                 );
             }
         }
-        let prefix = config.ingest.shm_prefix.clone();
-        let handle = std::thread::Builder::new()
-            .name("demo-acquisition".into())
-            .spawn(move || run(sim, &prefix, &stop))
-            .context("cannot start the demo thread")?;
-        Ok(Demo { handle })
+        Ok(PreparedDemo {
+            sim,
+            prefix: config.ingest.shm_prefix.clone(),
+        })
     }
 
     pub fn join(self) {

@@ -9,13 +9,17 @@
 //! After each successful fusion the same thread assesses the fused map for hazards and
 //! landing sites ([`HazardJob`], `pinpoint_core::hazard::assess`) when the service is
 //! configured to, so that the sites always belong to the DEM they come with.
+//!
+//! A job may also carry the regional map's inputs ([`FusionJob::regional`]): the thread fuses
+//! it first and keeps the newest regional map, on which the rover egress is planned whenever
+//! the zoomed-in window is too small to hold the drive.
 
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use pinpoint_core::hazard::illumination::SunDirection;
-use pinpoint_core::hazard::{Assessment, HazardInput, LanderModel, SiteRequest};
+use pinpoint_core::hazard::{Assessment, EgressMap, HazardInput, LanderModel, SiteRequest};
 use pinpoint_core::planning::RoverModel;
 use pinpoint_core::terrain::rolling::{FusedDem, FusionInputs, RollingError};
 
@@ -30,15 +34,30 @@ pub struct HazardJob {
 }
 
 impl HazardJob {
-    /// Layers and sites of one fused map.
-    pub fn run(&self, fused: &FusedDem) -> Result<Assessment, String> {
+    /// Whether the egress is planned on the regional map rather than on `fused`: when the
+    /// window's half-side is shorter than the drive.
+    pub fn needs_regional_map(&self, fused: &FusedDem) -> bool {
+        let g = &fused.geometry;
+        let half_side_m = g.rows.min(g.cols) as f64 * g.cell_size_m / 2.0;
+        self.egress_m > 0.0 && half_side_m < self.egress_m
+    }
+
+    /// Layers and sites of one fused map, the egress planned on `regional` when the window
+    /// cannot hold it ([`HazardJob::needs_regional_map`]) and a regional map exists.
+    pub fn run(&self, fused: &FusedDem, regional: Option<&FusedDem>) -> Result<Assessment, String> {
         let suns: Vec<SunDirection> = self.sun.into_iter().collect();
         let request = SiteRequest {
             top_k: self.top_k,
             suns: suns.clone(),
             ..SiteRequest::default()
         };
-        pinpoint_core::hazard::assess(
+        let egress_map = regional
+            .filter(|_| self.needs_regional_map(fused))
+            .map(|r| EgressMap {
+                elevation_m: &r.elevation_m,
+                geometry: &r.geometry,
+            });
+        pinpoint_core::hazard::assess_with_egress_map(
             &HazardInput {
                 elevation_m: &fused.elevation_m,
                 geometry: &fused.geometry,
@@ -52,6 +71,7 @@ impl HazardJob {
             &request,
             self.egress_m,
             None,
+            egress_map,
         )
         .map_err(|e| e.to_string())
     }
@@ -66,10 +86,26 @@ pub struct HazardOutcome {
     pub t_ns: u64,
 }
 
+/// One fusion to run: the window's, and with every few the regional map's.
+#[derive(Debug)]
+pub struct FusionJob {
+    pub window: FusionInputs,
+    pub regional: Option<FusionInputs>,
+}
+
+/// One finished regional fusion.
+#[derive(Debug)]
+pub struct RegionalOutcome {
+    pub result: Result<FusedDem, RollingError>,
+    pub solve_time: Duration,
+}
+
 /// One finished fusion.
 #[derive(Debug)]
 pub struct FusionOutcome {
     pub result: Result<FusedDem, RollingError>,
+    /// The regional map's fusion, when the job carried one.
+    pub regional: Option<RegionalOutcome>,
     /// Wall time of the solve (system build, initialisation and multigrid CG).
     pub solve_time: Duration,
     /// The hazard assessment of the fused map (None: not configured, or the fusion failed).
@@ -79,26 +115,39 @@ pub struct FusionOutcome {
 /// The running worker thread.
 #[derive(Debug)]
 pub struct FusionWorker {
-    jobs: Option<mpsc::Sender<FusionInputs>>,
+    jobs: Option<mpsc::Sender<FusionJob>>,
     results: mpsc::Receiver<FusionOutcome>,
     handle: Option<JoinHandle<()>>,
 }
 
 impl FusionWorker {
     pub fn start(hazard: Option<HazardJob>) -> std::io::Result<FusionWorker> {
-        let (jobs, job_rx) = mpsc::channel::<FusionInputs>();
+        let (jobs, job_rx) = mpsc::channel::<FusionJob>();
         let (result_tx, results) = mpsc::channel();
         let handle = std::thread::Builder::new()
             .name("dem-fusion".into())
             .spawn(move || {
-                while let Ok(inputs) = job_rx.recv() {
+                // The newest regional map, kept for the egress of later fusions.
+                let mut regional_map: Option<FusedDem> = None;
+                while let Ok(job) = job_rx.recv() {
+                    let regional = job.regional.map(|inputs| {
+                        let start = Instant::now();
+                        let result = inputs.solve();
+                        if let Ok(map) = &result {
+                            regional_map = Some(map.clone());
+                        }
+                        RegionalOutcome {
+                            result,
+                            solve_time: start.elapsed(),
+                        }
+                    });
                     let start = Instant::now();
-                    let result = inputs.solve();
+                    let result = job.window.solve();
                     let solve_time = start.elapsed();
                     let hazard = match (&hazard, &result) {
                         (Some(job), Ok(fused)) => {
                             let start = Instant::now();
-                            let result = job.run(fused);
+                            let result = job.run(fused, regional_map.as_ref());
                             Some(HazardOutcome {
                                 result,
                                 time: start.elapsed(),
@@ -109,6 +158,7 @@ impl FusionWorker {
                     };
                     let outcome = FusionOutcome {
                         result,
+                        regional,
                         solve_time,
                         hazard,
                     };
@@ -125,8 +175,8 @@ impl FusionWorker {
     }
 
     /// Hands a fusion to the thread. False when the thread has gone (it is not restarted).
-    pub fn submit(&self, inputs: FusionInputs) -> bool {
-        self.jobs.as_ref().is_some_and(|j| j.send(inputs).is_ok())
+    pub fn submit(&self, job: FusionJob) -> bool {
+        self.jobs.as_ref().is_some_and(|j| j.send(job).is_ok())
     }
 
     /// A finished fusion, if one is ready.
@@ -190,7 +240,10 @@ mod tests {
         d.add_points(5, &readings(&d, 0));
         let worker = FusionWorker::start(None).unwrap_or_else(|e| panic!("{e}"));
         let inputs = d.fusion_inputs().unwrap_or_else(|e| panic!("{e}"));
-        assert!(worker.submit(inputs));
+        assert!(worker.submit(FusionJob {
+            window: inputs,
+            regional: None,
+        }));
         let start = Instant::now();
         let outcome = loop {
             if let Some(o) = worker.try_result() {

@@ -29,13 +29,13 @@ use pinpoint_core::frame::{Frame, Payload};
 use pinpoint_core::state::{StateEstimator, Unavailable};
 use pinpoint_core::terrain::cell_mean::Dem;
 use pinpoint_core::terrain::registration::{lidar_points_map, nominal_full_scale_dn};
-use pinpoint_core::terrain::rolling::{RollingDem, RollingError};
+use pinpoint_core::terrain::rolling::{PriorDem, RollingDem, RollingError};
 
 use crate::api::metrics::{Stage, Telemetry};
 use crate::api::shm_sites::ShmSitesPublisher;
 use crate::api::shm_state::ShmStatePublisher;
 use crate::config::{Config, ConfigError, FusionClock};
-use crate::fusion::{FusionOutcome, FusionWorker, HazardJob};
+use crate::fusion::{FusionJob, FusionOutcome, FusionWorker, HazardJob};
 use crate::ingest::Ingestor;
 use crate::snapshot::{DemStats, HazardSnapshot, Snapshot};
 
@@ -44,6 +44,12 @@ use crate::snapshot::{DemStats, HazardSnapshot, Snapshot};
 pub struct Stages {
     estimator: StateEstimator,
     dem: RollingDem,
+    /// The regional map the rover egress is planned on (`dem.regional`; None when off or
+    /// when no egress is asked for), and how often it is fused (every n-th fusion).
+    regional: Option<RollingDem>,
+    regional_every: u64,
+    /// Fusions handed out so far.
+    dispatches: u64,
     /// New LIDAR or camera data since the last fusion was handed out.
     dem_dirty: bool,
     /// `dem.fusion_clock = "mission"`: the period in frame time, and the period slot of the
@@ -77,10 +83,27 @@ impl Stages {
         .map_err(|e| ConfigError::Invalid(format!("dem: {e}")))?;
         dem.set_prior(config.prior_dem()?)
             .map_err(|e| ConfigError::Invalid(format!("dem.prior_geotiff: {e}")))?;
+        let r = &config.dem.regional;
+        let regional = if r.enabled && config.hazard.enabled && config.hazard.egress_m > 0.0 {
+            let mut map = RollingDem::new(
+                config.regional_dem_config(),
+                config.dem.centre_east_m,
+                config.dem.centre_north_m,
+            )
+            .map_err(|e| ConfigError::Invalid(format!("dem.regional: {e}")))?;
+            map.set_prior(config.regional_prior_dem()?)
+                .map_err(|e| ConfigError::Invalid(format!("dem.regional.prior_geotiff: {e}")))?;
+            Some(map)
+        } else {
+            None
+        };
         Ok(Stages {
             estimator: StateEstimator::new(config.estimator_config(), config.sensor_specs())
                 .map_err(|e| ConfigError::State(e.to_string()))?,
             dem,
+            regional,
+            regional_every: u64::from(r.fuse_every.max(1)),
+            dispatches: 0,
             dem_dirty: false,
             fusion_period: Duration::from_secs_f64(config.dem.fusion_period_s),
             mission_period_ns: (config.dem.fusion_clock == FusionClock::Mission)
@@ -109,6 +132,20 @@ impl Stages {
             last_unplaced_reason: None,
             telemetry: Arc::new(Telemetry::new(&config.pipeline.deadlines)),
         })
+    }
+
+    /// Gives the regional map an orbital DEM (`pinpointd --demo`: the simulator's), replacing
+    /// any configured one. Does nothing when there is no regional map.
+    pub fn set_regional_prior(&mut self, prior: PriorDem) -> Result<(), RollingError> {
+        match &mut self.regional {
+            Some(map) => map.set_prior(Some(prior)),
+            None => Ok(()),
+        }
+    }
+
+    /// The regional map's grid, when there is one.
+    pub fn regional_geometry(&self) -> Option<pinpoint_core::terrain::grid::GridGeometry> {
+        self.regional.as_ref().and_then(|m| m.geometry().ok())
     }
 
     /// The stage timings this pipeline records (shared with every snapshot it makes).
@@ -157,6 +194,12 @@ impl Stages {
                     self.follow(p.x, p.y, altitude_m);
                     let added = self.dem.add_points(frame.header.t_ns, &points);
                     self.dem_stats.lidar_outliers_rejected += added.rejected_outliers as u64;
+                    if let Some(map) = &mut self.regional {
+                        if let Err(e) = map.follow(p.x, p.y, None) {
+                            tracing::warn!("the regional map cannot follow the lander: {e}");
+                        }
+                        map.add_points(frame.header.t_ns, &points);
+                    }
                     if added.accepted > 0 {
                         self.dem_dirty = true;
                     }
@@ -280,7 +323,25 @@ impl Stages {
                 }
             }
         }
-        if self.worker.as_ref().is_some_and(|w| w.submit(inputs)) {
+        // The regional map with every n-th fusion (from the first), when it has readings.
+        let regional = self
+            .regional
+            .as_ref()
+            .filter(|_| self.dispatches.is_multiple_of(self.regional_every))
+            .and_then(|map| match map.fusion_inputs() {
+                Ok(inputs) => Some(inputs),
+                Err(RollingError::NoReadings) => None,
+                Err(e) => {
+                    tracing::warn!("the regional map cannot be fused: {e}");
+                    None
+                }
+            });
+        let job = FusionJob {
+            window: inputs,
+            regional,
+        };
+        if self.worker.as_ref().is_some_and(|w| w.submit(job)) {
+            self.dispatches += 1;
             self.in_flight = true;
             self.dem_dirty = false;
             self.last_dispatch = Some(now);
@@ -301,6 +362,22 @@ impl Stages {
 
     fn finish(&mut self, outcome: FusionOutcome) {
         self.telemetry.record(Stage::Fusion, outcome.solve_time);
+        if let Some(r) = &outcome.regional {
+            let s = &mut self.dem_stats;
+            s.last_regional_solve_s = Some(r.solve_time.as_secs_f64());
+            match &r.result {
+                Ok(fused) => {
+                    s.regional_fusions_completed += 1;
+                    if let Some(map) = &mut self.regional {
+                        map.accept(fused);
+                    }
+                }
+                Err(e) => {
+                    s.regional_fusions_failed += 1;
+                    tracing::warn!("regional map fusion failed: {e}");
+                }
+            }
+        }
         if let Some(h) = &outcome.hazard {
             self.telemetry.record(Stage::Hazard, h.time);
         }

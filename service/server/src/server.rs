@@ -55,7 +55,31 @@ pub async fn run(
         }
         None => None,
     };
-    let stages = Stages::new(&config)?;
+    let mut stages = Stages::new(&config)?;
+    let demo = if demo {
+        let prepared = Demo::prepare(&config).context("cannot prepare the demo")?;
+        if config.dem.regional.prior_geotiff.is_none()
+            && let Some(g) = stages.regional_geometry()
+        {
+            // The regional window's reach from the track, plus room for the drive.
+            let margin_m = g.rows.max(g.cols) as f64 * g.cell_size_m / 2.0;
+            let started = std::time::Instant::now();
+            let prior = prepared.orbital_prior(g.cell_size_m, margin_m)?;
+            tracing::info!(
+                rows = prior.geometry.rows,
+                cols = prior.geometry.cols,
+                cell_m = prior.geometry.cell_size_m,
+                ms = started.elapsed().as_secs_f64() * 1e3,
+                "demo: the simulator's orbital map is the regional map's prior"
+            );
+            stages
+                .set_regional_prior(prior)
+                .context("the demo's orbital map")?;
+        }
+        Some(prepared)
+    } else {
+        None
+    };
     let (snapshot_tx, snapshot_rx) = watch::channel(Arc::new(stages.initial_snapshot()));
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
     let threads_stop = Arc::new(AtomicBool::new(false));
@@ -153,13 +177,13 @@ pub async fn run(
     tracing::info!(grpc = %bound.grpc, http = %bound.http, "pinpointd ready");
     on_bound(bound);
 
-    let demo = if demo {
-        Some(
-            Demo::start(&config, threads_stop.clone())
+    let demo = match demo {
+        Some(prepared) => Some(
+            prepared
+                .start(threads_stop.clone())
                 .context("cannot start the demo acquisition")?,
-        )
-    } else {
-        None
+        ),
+        None => None,
     };
 
     stop.await;

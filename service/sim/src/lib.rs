@@ -26,6 +26,7 @@ pub mod heightfield;
 pub mod io;
 pub mod mounting;
 pub mod noise;
+pub mod orbital;
 pub mod raycast;
 pub mod reflectance;
 pub mod rocks;

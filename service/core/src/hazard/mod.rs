@@ -19,7 +19,9 @@ pub mod legs;
 pub mod sites;
 pub mod slope;
 
-pub use assess::{AssessError, Assessment, assess, select_with_egress};
+pub use assess::{
+    AssessError, Assessment, EgressMap, assess, assess_with_egress_map, select_with_egress,
+};
 pub use lander::{LanderModel, LanderModelError};
 pub use layers::{HazardError, HazardInput, HazardLayers, compute};
 pub use sites::{Egress, Site, SiteRequest, SiteSelection, SiteWeights, select};
