@@ -1,22 +1,41 @@
 //! `pinpoint bench e2e`: the default scenario through a real `pinpointd` child, once over
-//! iceoryx2 and once over gRPC: per-stage latencies (from `/metrics`), ingest throughput,
-//! GetLandingSite latency under concurrent clients, and the service's peak memory.
+//! iceoryx2 and once over gRPC.
+//!
+//! Per transport, two runs, each on a fresh service:
+//! - **nominal**: the descent fed in real time (as the acquisition processes would), with
+//!   `GetLandingSite` asked at a steady rate by concurrent clients once sites exist; stage
+//!   latencies, frame-to-state, LIDAR-to-DEM, frame-to-site and (iceoryx2) publish-to-accepted
+//!   come from the service's `/metrics` histograms;
+//! - **throughput**: the same frames as fast as the transport takes them.
+//!
+//! Then a **load** run over iceoryx2 at `load_factor` times the nominal frame rates, in real
+//! time, sampling the service's resident memory each half second (growth after warm-up) and
+//! its drop and loss counters.
+//!
+//! The service gets the simulator's orbital map of the scenario as its regional prior (a
+//! GeoTIFF written to a temporary directory), as `pinpointd --demo` does, so that the default
+//! 500 m egress has sites. The simulated acquisition runs on its own thread and runtime, so
+//! that its rendering does not delay the query clients.
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use pinpoint_proto::convert::to_wire::frame_to_wire;
+use pinpoint_sim::orbital::{OrbitalParams, orbital_dem, track_geometry};
 use pinpoint_sim::{DemoConfig, DemoSim};
 use serde_json::{Value, json};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 use crate::simulate::{self, Pace, Sink};
 use crate::{ClientError, GrpcPublisher, PerceptionClient, ShmPublisher};
+
+/// The regional map's cell size and reach, as pinpointd's defaults (`dem.regional`).
+const REGIONAL_CELL_M: f64 = 4.0;
+const REGIONAL_HALF_SIDE_M: f64 = 384.0 * 4.0 / 2.0;
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -27,8 +46,10 @@ pub struct E2eArgs {
     pub duration_s: Option<f64>,
     /// Concurrent GetLandingSite clients.
     pub clients: usize,
-    /// GetLandingSite requests in total, over all clients.
-    pub requests: usize,
+    /// GetLandingSite requests per second, over all clients.
+    pub query_rate_hz: f64,
+    /// Frame rates of the load run, times the nominal ones (0: no load run).
+    pub load_factor: f64,
 }
 
 /// The pinpointd binary next to the running executable.
@@ -49,7 +70,7 @@ struct Service {
 }
 
 impl Service {
-    fn start(bin: &Path, prefix: &str) -> Result<Self, String> {
+    fn start(bin: &Path, config: &Path, prefix: &str) -> Result<Self, String> {
         let mut child = Command::new(bin)
             .args([
                 "--grpc-listen",
@@ -59,6 +80,8 @@ impl Service {
                 "--shm-prefix",
                 prefix,
             ])
+            .arg("--config")
+            .arg(config)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
@@ -96,12 +119,9 @@ impl Service {
         format!("http://{}", self.grpc)
     }
 
-    /// `VmHWM` of the child, MiB.
+    /// `VmHWM` (peak) of the child, MiB.
     fn peak_rss_mb(&self) -> Option<f64> {
-        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).ok()?;
-        let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-        let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-        Some(kb / 1024.0)
+        proc_status_mb(self.child.id(), "VmHWM:")
     }
 }
 
@@ -232,6 +252,14 @@ fn hist_summary(b: &[(f64, u64)]) -> Value {
     })
 }
 
+/// A `/proc/<pid>/status` field in kB, as MiB.
+fn proc_status_mb(pid: u32, field: &str) -> Option<f64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with(field))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
 /// Encoded protobuf bytes of the frames the scenario produces in `duration_s`.
 fn scenario_bytes(config: &DemoConfig, duration_s: f64) -> (u64, u64) {
     use prost::Message;
@@ -259,23 +287,32 @@ fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
     sorted.get(i).copied()
 }
 
-/// `requests` GetLandingSite calls from `clients` concurrent tasks.
-async fn site_queries(url: &str, clients: usize, requests: usize) -> Result<Value, String> {
+/// `GetLandingSite` at `rate_hz` in all from `clients` tasks (each at `rate_hz / clients`,
+/// phases spread), until `stop` is set; every answer timed and counted by kind.
+async fn site_queries(
+    url: &str,
+    clients: usize,
+    rate_hz: f64,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> Result<Value, String> {
+    use std::sync::atomic::Ordering;
     let client = PerceptionClient::connect(url)
         .await
         .map_err(|e| e.to_string())?;
-    let left = Arc::new(AtomicUsize::new(requests));
+    let clients = clients.max(1);
+    let period = Duration::from_secs_f64(clients as f64 / rate_hz.max(1e-3));
     let start = Instant::now();
     let mut tasks = Vec::new();
-    for _ in 0..clients.max(1) {
+    for k in 0..clients {
         let mut c = client.clone();
-        let left = left.clone();
+        let stop = stop.clone();
+        let phase = period.mul_f64(k as f64 / clients as f64);
         tasks.push(tokio::spawn(async move {
             let mut out: Vec<(f64, String, String)> = Vec::new();
-            while left
-                .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1))
-                .is_ok()
-            {
+            let mut next = tokio::time::Instant::now() + phase;
+            while !stop.load(Ordering::Relaxed) {
+                tokio::time::sleep_until(next).await;
+                next += period;
                 let t0 = Instant::now();
                 let r = c.landing_sites(5).await;
                 let took = t0.elapsed().as_secs_f64();
@@ -289,7 +326,7 @@ async fn site_queries(url: &str, clients: usize, requests: usize) -> Result<Valu
             out
         }));
     }
-    let mut lat = Vec::with_capacity(requests);
+    let mut lat = Vec::new();
     let mut kinds = serde_json::Map::new();
     let mut messages = serde_json::Map::new();
     for t in tasks {
@@ -306,14 +343,15 @@ async fn site_queries(url: &str, clients: usize, requests: usize) -> Result<Valu
     let wall = start.elapsed().as_secs_f64();
     lat.sort_by(f64::total_cmp);
     Ok(json!({
-        "clients": clients.max(1),
+        "clients": clients,
+        "target_rate_hz": rate_hz,
         "requests": lat.len(),
+        "achieved_rate_hz": if wall > 0.0 { json!(lat.len() as f64 / wall) } else { Value::Null },
         "answers": kinds,
         "first_error_message": messages,
         "p50_ms": ms(percentile(&lat, 0.5)),
         "p99_ms": ms(percentile(&lat, 0.99)),
         "max_ms": ms(lat.last().copied()),
-        "requests_per_s": if wall > 0.0 { json!(lat.len() as f64 / wall) } else { Value::Null },
     }))
 }
 
@@ -325,51 +363,174 @@ async fn accepted_total(client: &mut PerceptionClient) -> Result<u64, String> {
         .accepted_total)
 }
 
-/// One run over `via` ("shm" or "grpc").
-async fn one_run(
-    bin: &Path,
-    via: &str,
-    config: &DemoConfig,
+/// The frames' sink for `via`.
+async fn sink(via: &str, prefix: &str, url: &str) -> Result<Sink, String> {
+    if via == "shm" {
+        let p = ShmPublisher::new(prefix).map_err(|e| format!("shared memory: {e}"))?;
+        // Let the service's subscribers see the new publishers.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        Ok(Sink::Shm(Box::new(p)))
+    } else {
+        Ok(Sink::Grpc(
+            GrpcPublisher::connect(url)
+                .await
+                .map_err(|e| e.to_string())?,
+        ))
+    }
+}
+
+/// Feeds the scenario on a thread of its own (with its own runtime), so that the simulator's
+/// rendering does not hold up this runtime's tasks.
+fn feed(
+    config: DemoConfig,
     duration_s: f64,
-    est: (u64, u64),
-    args: &E2eArgs,
-) -> Result<Value, String> {
-    let prefix = format!("bench-e2e-{}-{via}", std::process::id());
-    let service = Service::start(bin, &prefix)?;
+    pace: Pace,
+    via: String,
+    prefix: String,
+    url: String,
+) -> std::thread::JoinHandle<Result<simulate::SimulateReport, String>> {
+    std::thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| format!("feed runtime: {e}"))?;
+        runtime.block_on(async move {
+            let sink = sink(&via, &prefix, &url).await?;
+            simulate::run(config, duration_s, pace, sink)
+                .await
+                .map_err(|e| e.to_string())
+        })
+    })
+}
+
+async fn join_feed(
+    handle: std::thread::JoinHandle<Result<simulate::SimulateReport, String>>,
+) -> Result<simulate::SimulateReport, String> {
+    tokio::task::spawn_blocking(move || handle.join())
+        .await
+        .map_err(|e| e.to_string())?
+        .map_err(|_| "the feed thread panicked".to_owned())?
+}
+
+/// Waits until the accepted count stops changing (iceoryx2: the service may still drain).
+async fn settled_accepted(client: &mut PerceptionClient) -> Result<u64, String> {
+    let since = Instant::now();
+    let mut after = accepted_total(client).await?;
+    loop {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let now = accepted_total(client).await?;
+        if now == after || since.elapsed() > Duration::from_secs(10) {
+            return Ok(now);
+        }
+        after = now;
+    }
+}
+
+/// Everything one run needs.
+struct RunSpec<'a> {
+    bin: &'a Path,
+    service_config: &'a Path,
+    via: &'a str,
+    config: &'a DemoConfig,
+    duration_s: f64,
+}
+
+/// The nominal run: real-time feed, site queries once sites exist, `/metrics` at the end.
+async fn nominal_run(spec: &RunSpec<'_>, args: &E2eArgs) -> Result<Value, String> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let prefix = format!("bench-e2e-{}-{}-nominal", std::process::id(), spec.via);
+    let service = Service::start(spec.bin, spec.service_config, &prefix)?;
     let url = service.grpc_url();
     let mut client = PerceptionClient::connect(&url)
         .await
         .map_err(|e| e.to_string())?;
-    let sink = if via == "shm" {
-        let p = ShmPublisher::new(&prefix).map_err(|e| format!("shared memory: {e}"))?;
-        // Let the service's subscribers see the new publishers.
-        tokio::time::sleep(Duration::from_millis(300)).await;
-        Sink::Shm(Box::new(p))
-    } else {
-        Sink::Grpc(
-            GrpcPublisher::connect(&url)
-                .await
-                .map_err(|e| e.to_string())?,
-        )
-    };
-    let before = accepted_total(&mut client).await?;
-    let report = simulate::run(config.clone(), duration_s, Pace::Fast, sink)
-        .await
-        .map_err(|e| e.to_string())?;
-    let fed_at = Instant::now();
-    // Shared memory: the service may still be draining; wait until the count settles.
-    let mut after = accepted_total(&mut client).await?;
-    loop {
-        tokio::time::sleep(Duration::from_millis(200)).await;
-        let now = accepted_total(&mut client).await?;
-        if now == after || fed_at.elapsed() > Duration::from_secs(10) {
-            after = now;
+    let feeding = feed(
+        spec.config.clone(),
+        spec.duration_s,
+        Pace::Realtime,
+        spec.via.to_owned(),
+        prefix.clone(),
+        url.clone(),
+    );
+    // The queries start with the first site (or after half the descent without one).
+    let wait_from = Instant::now();
+    let mut first_site_s = None;
+    while !feeding.is_finished() && wait_from.elapsed().as_secs_f64() < spec.duration_s / 2.0 {
+        if client.landing_sites(1).await.is_ok() {
+            first_site_s = Some(wait_from.elapsed().as_secs_f64());
             break;
         }
-        after = now;
+        tokio::time::sleep(Duration::from_millis(250)).await;
     }
+    let stop = Arc::new(AtomicBool::new(false));
+    let queries = {
+        let (url, stop) = (url.clone(), stop.clone());
+        let (clients, rate) = (args.clients, args.query_rate_hz);
+        tokio::spawn(async move { site_queries(&url, clients, rate, stop).await })
+    };
+    let report = join_feed(feeding).await?;
+    stop.store(true, Ordering::Relaxed);
+    let sites = queries.await.map_err(|e| e.to_string())??;
+    settled_accepted(&mut client).await?;
     let stats = client.stats().await.map_err(|e| e.to_string())?;
-    let accepted = after.saturating_sub(before);
+    let metrics = http_get(service.http, "/metrics").await?;
+    let stage = |s: &str| {
+        buckets(
+            &metrics,
+            "pinpoint_stage_seconds",
+            &format!("stage=\"{s}\""),
+        )
+    };
+    let f2s = buckets(&metrics, "pinpoint_frame_to_state_seconds", "");
+    let f2site = buckets(&metrics, "pinpoint_frame_to_site_seconds", "");
+    let shm_ingest = buckets(&metrics, "pinpoint_shm_ingest_seconds", "");
+    let peak = service.peak_rss_mb();
+    drop(service);
+    Ok(json!({
+        "via": spec.via,
+        "pace": "realtime",
+        "frames_sent": report.frames,
+        "frames_accepted": stats.accepted_total,
+        "rejected_total": stats.rejected_total,
+        "queue_dropped_total": stats.queue_dropped_total,
+        "lost_total": stats.lost_total,
+        "snapshots_published": stats.snapshots_published,
+        "first_site_after_s": first_site_s,
+        "frame_to_state": hist_summary(&f2s),
+        "frame_to_site": hist_summary(&f2site),
+        "shm_ingest": hist_summary(&shm_ingest),
+        "stages": {
+            "state": hist_summary(&stage("state")),
+            "flow": hist_summary(&stage("flow")),
+            "dem_ingest": hist_summary(&stage("dem_ingest")),
+            "fusion": hist_summary(&stage("fusion")),
+            "hazard": hist_summary(&stage("hazard")),
+        },
+        "site_query": sites,
+        "peak_rss_mb": peak,
+    }))
+}
+
+/// The throughput run: the same frames as fast as the transport takes them.
+async fn throughput_run(spec: &RunSpec<'_>, est: (u64, u64)) -> Result<Value, String> {
+    let prefix = format!("bench-e2e-{}-{}-fast", std::process::id(), spec.via);
+    let service = Service::start(spec.bin, spec.service_config, &prefix)?;
+    let url = service.grpc_url();
+    let mut client = PerceptionClient::connect(&url)
+        .await
+        .map_err(|e| e.to_string())?;
+    let before = accepted_total(&mut client).await?;
+    let report = join_feed(feed(
+        spec.config.clone(),
+        spec.duration_s,
+        Pace::Fast,
+        spec.via.to_owned(),
+        prefix,
+        url,
+    ))
+    .await?;
+    let accepted = settled_accepted(&mut client).await?.saturating_sub(before);
+    let stats = client.stats().await.map_err(|e| e.to_string())?;
     let wall = report.wall_time_s;
     let (est_frames, est_bytes) = est;
     let bytes_per_frame = if est_frames > 0 {
@@ -382,53 +543,120 @@ async fn one_run(
     } else {
         0.0
     };
-    let metrics = http_get(service.http, "/metrics").await?;
-    let stage = |s: &str| {
-        buckets(
-            &metrics,
-            "pinpoint_stage_seconds",
-            &format!("stage=\"{s}\""),
-        )
-    };
-    let f2s = buckets(&metrics, "pinpoint_frame_to_state_seconds", "");
-    let fusion = stage("fusion");
-    let hazard = stage("hazard");
-    let frame_to_site = match (quantile(&fusion, 0.99), quantile(&hazard, 0.99)) {
-        (Some(a), Some(b)) => Some(a + b),
-        _ => None,
-    };
-    let sites = site_queries(&url, args.clients, args.requests).await?;
-    let peak = service.peak_rss_mb();
-    drop(service);
     Ok(json!({
-        "via": via,
+        "via": spec.via,
+        "pace": "fast",
         "frames_sent": report.frames,
-        "frames_unheard": report.unheard,
         "frames_accepted": accepted,
-        "rejected_total": stats.rejected_total,
+        "lost_total": stats.lost_total,
         "queue_dropped_total": stats.queue_dropped_total,
-        "snapshots_published": stats.snapshots_published,
-        "sim_time_s": report.sim_time_s,
         "feed_wall_s": wall,
         "ingest_frames_per_s": frames_per_s,
         "ingest_mb_per_s_est": frames_per_s * bytes_per_frame / 1e6,
-        "frame_to_state": hist_summary(&f2s),
-        "stages": {
-            "state": hist_summary(&stage("state")),
-            "flow": hist_summary(&stage("flow")),
-            "dem_ingest": hist_summary(&stage("dem_ingest")),
-            "fusion": hist_summary(&fusion),
-            "hazard": hist_summary(&hazard),
-        },
-        "state_update_p99_ms": ms(quantile(&f2s, 0.99)),
-        "lidar_to_dem_p99_ms": ms(quantile(&stage("dem_ingest"), 0.99)),
-        "frame_to_site_p99_ms_upper_bound": ms(frame_to_site),
-        "site_query": sites,
-        "peak_rss_mb": peak,
     }))
 }
 
-/// Runs both transports; one JSON object.
+/// The load run over iceoryx2: `factor` times the nominal rates in real time, memory sampled.
+async fn load_run(spec: &RunSpec<'_>, factor: f64) -> Result<Value, String> {
+    let mut config = spec.config.clone();
+    config.sensors.scale_rates(factor);
+    let prefix = format!("bench-e2e-{}-load", std::process::id());
+    let service = Service::start(spec.bin, spec.service_config, &prefix)?;
+    let url = service.grpc_url();
+    let mut client = PerceptionClient::connect(&url)
+        .await
+        .map_err(|e| e.to_string())?;
+    let pid = service.child.id();
+    let feeding = feed(
+        config,
+        spec.duration_s,
+        Pace::Realtime,
+        "shm".to_owned(),
+        prefix,
+        url,
+    );
+    let start = Instant::now();
+    let mut samples: Vec<(f64, f64)> = Vec::new();
+    while !feeding.is_finished() {
+        if let Some(mb) = proc_status_mb(pid, "VmRSS:") {
+            samples.push((start.elapsed().as_secs_f64(), mb));
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+    let report = join_feed(feeding).await?;
+    settled_accepted(&mut client).await?;
+    let stats = client.stats().await.map_err(|e| e.to_string())?;
+    let metrics = http_get(service.http, "/metrics").await?;
+    drop(service);
+    // Warm-up: the first quarter of the run (the windows fill, the threads start).
+    let warm_until_s = spec.duration_s / 4.0;
+    let warm = samples
+        .iter()
+        .find(|(t, _)| *t >= warm_until_s)
+        .map(|(_, mb)| *mb);
+    let after_max = samples
+        .iter()
+        .filter(|(t, _)| *t >= warm_until_s)
+        .map(|(_, mb)| *mb)
+        .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
+    let end = samples.last().map(|(_, mb)| *mb);
+    let growth_pct = match (warm, after_max) {
+        (Some(w), Some(m)) if w > 0.0 => Some((m - w) / w * 100.0),
+        _ => None,
+    };
+    let misses: u64 = metrics
+        .lines()
+        .filter(|l| l.starts_with("pinpoint_stage_deadline_misses_total"))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .map(|v| v as u64)
+        .sum();
+    Ok(json!({
+        "via": "shm",
+        "rate_factor": factor,
+        "frames_sent": report.frames,
+        "frames_accepted": stats.accepted_total,
+        "queue_dropped_total": stats.queue_dropped_total,
+        "lost_total": stats.lost_total,
+        "rejected_total": stats.rejected_total,
+        "deadline_misses_total": misses,
+        "rss_after_warmup_mb": warm,
+        "rss_max_after_warmup_mb": after_max,
+        "rss_end_mb": end,
+        "rss_growth_after_warmup_pct": growth_pct,
+        "rss_samples": samples.len(),
+    }))
+}
+
+/// The simulator's orbital map of the scenario (as `pinpointd --demo` makes it) as a GeoTIFF,
+/// and a pinpointd config that gives it to the regional map.
+fn service_config(dir: &Path, config: &DemoConfig) -> Result<PathBuf, String> {
+    let geometry = track_geometry(&config.descent, REGIONAL_CELL_M, REGIONAL_HALF_SIDE_M)
+        .map_err(|e| format!("orbital map: {e}"))?;
+    let sim = DemoSim::new(config.clone());
+    let z = orbital_dem(
+        sim.terrain(),
+        &geometry,
+        &OrbitalParams::default(),
+        config.seed,
+    );
+    let tif = dir.join("orbital.tif");
+    pinpoint_sim::io::write_geotiff(&tif, &geometry, &[&z]).map_err(|e| e.to_string())?;
+    let toml_path = dir.join("pinpoint.toml");
+    let text = format!(
+        "[dem.regional]\nprior_geotiff = {:?}\n",
+        tif.display().to_string()
+    );
+    std::fs::write(&toml_path, text).map_err(|e| format!("{}: {e}", toml_path.display()))?;
+    Ok(toml_path)
+}
+
+fn get<'a>(v: &'a Value, path: &[&str]) -> &'a Value {
+    path.iter()
+        .try_fold(v, |v, k| v.get(*k))
+        .unwrap_or(&Value::Null)
+}
+
+/// Runs both transports and the load run; one JSON object.
 pub async fn run(args: &E2eArgs) -> Result<Value, String> {
     let bin = match &args.pinpointd {
         Some(p) => p.clone(),
@@ -440,53 +668,81 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
             bin.display()
         ));
     }
+    if !(args.query_rate_hz.is_finite() && args.query_rate_hz > 0.0) {
+        return Err(format!(
+            "--query-rate-hz must be a positive number, got {}",
+            args.query_rate_hz
+        ));
+    }
+    if !(args.load_factor.is_finite() && args.load_factor >= 0.0) {
+        return Err(format!(
+            "--load-factor must be 0 (no load run) or more, got {}",
+            args.load_factor
+        ));
+    }
     let config = simulate::scenario("demo", None).map_err(|e| e.to_string())?;
     let duration_s = args
         .duration_s
         .unwrap_or_else(|| simulate::default_duration_s(&config));
+    if !(duration_s.is_finite() && duration_s > 0.0) {
+        return Err(format!(
+            "--duration-s must be a positive number of seconds, got {duration_s}"
+        ));
+    }
+    let dir = tempfile::tempdir().map_err(|e| format!("temporary directory: {e}"))?;
+    let service_config = service_config(dir.path(), &config)?;
     let est = scenario_bytes(&config, duration_s);
-    let shm = one_run(&bin, "shm", &config, duration_s, est, args).await?;
-    let grpc = one_run(&bin, "grpc", &config, duration_s, est, args).await?;
+    let spec = |via| RunSpec {
+        bin: &bin,
+        service_config: &service_config,
+        via,
+        config: &config,
+        duration_s,
+    };
+    let shm = nominal_run(&spec("shm"), args).await?;
+    let grpc = nominal_run(&spec("grpc"), args).await?;
+    let shm_fast = throughput_run(&spec("shm"), est).await?;
+    let grpc_fast = throughput_run(&spec("grpc"), est).await?;
+    let load = if args.load_factor > 0.0 {
+        load_run(&spec("shm"), args.load_factor).await?
+    } else {
+        Value::Null
+    };
     let peak = [&shm, &grpc]
         .iter()
         .filter_map(|r| r.get("peak_rss_mb").and_then(Value::as_f64))
         .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
-    let pick = |r: &Value, k: &str| r.get(k).cloned().unwrap_or(Value::Null);
-    let site = |k: &str| {
-        shm.get("site_query")
-            .and_then(|s| s.get(k))
-            .cloned()
-            .unwrap_or(Value::Null)
-    };
+    let us = |v: &Value| v.as_f64().map_or(Value::Null, |ms| json!(ms * 1e3));
     Ok(json!({
         "scenario": "demo",
-        "pace": "fast",
         "duration_s": duration_s,
         "clients": args.clients,
-        "requests": args.requests,
-        "state_update_p99_ms": pick(&shm, "state_update_p99_ms"),
-        "lidar_to_dem_p99_ms": pick(&shm, "lidar_to_dem_p99_ms"),
-        "frame_to_site_p99_ms": pick(&shm, "frame_to_site_p99_ms_upper_bound"),
-        "shm_ingest_p99_us": Value::Null,
-        "shm_ingest_frames_per_s": pick(&shm, "ingest_frames_per_s"),
-        "grpc_ingest_frames_per_s": pick(&grpc, "ingest_frames_per_s"),
-        "grpc_ingest_mb_per_s_est": pick(&grpc, "ingest_mb_per_s_est"),
-        "site_query_p50_ms": site("p50_ms"),
-        "site_query_p99_ms": site("p99_ms"),
+        "query_rate_hz": args.query_rate_hz,
+        "state_update_p99_ms": get(&shm, &["frame_to_state", "p99_ms"]),
+        "lidar_to_dem_p99_ms": get(&shm, &["stages", "dem_ingest", "p99_ms"]),
+        "frame_to_site_p99_ms": get(&shm, &["frame_to_site", "p99_ms"]),
+        "shm_ingest_p99_us": us(get(&shm, &["shm_ingest", "p99_ms"])),
+        "shm_ingest_frames_per_s": get(&shm_fast, &["ingest_frames_per_s"]),
+        "grpc_ingest_frames_per_s": get(&grpc_fast, &["ingest_frames_per_s"]),
+        "grpc_ingest_mb_per_s_est": get(&grpc_fast, &["ingest_mb_per_s_est"]),
+        "site_query_p50_ms": get(&shm, &["site_query", "p50_ms"]),
+        "site_query_p99_ms": get(&shm, &["site_query", "p99_ms"]),
         "peak_rss_mb": peak,
+        "load_rss_growth_pct": get(&load, &["rss_growth_after_warmup_pct"]),
         "est_frames": est.0,
         "est_bytes": est.1,
         "shm": shm,
         "grpc": grpc,
+        "shm_fast": shm_fast,
+        "grpc_fast": grpc_fast,
+        "load": load,
         "notes": [
-            "Latency quantiles from /metrics are the upper bound of the cumulative histogram bucket where the quantile falls (buckets 10us..30s, coarse: 1-2.5-5 steps); null when no observations or the quantile is in +Inf.",
-            "state_update_p99_ms = pinpoint_frame_to_state_seconds p99 (frame accepted -> state updated); lidar_to_dem_p99_ms = stage dem_ingest p99. Top-level latency figures come from the shm run; site_query_* from the shm run too.",
-            "frame_to_site_p99_ms is not measured directly: it is an upper-bound estimate, the sum of the fusion and hazard stage p99 bucket bounds (it omits the wait for the next fusion period).",
-            "shm_ingest_p99_us is null: pinpointd measures no publish -> accepted latency (frame_to_state starts at acceptance), so it cannot be derived.",
-            "Frames are fed at fast pace (as fast as the transport takes them); ingest frames/s = accepted frames (GetStats accepted_total delta) / wall time of the feed. For shm the count is read after the service drained (up to 10 s).",
-            "MB/s is an estimate: the stats count no bytes, so it uses the mean protobuf-encoded size of the scenario's frames (est_bytes / est_frames) times the accepted frames/s; the shm wire layout differs from protobuf.",
-            "peak_rss_mb = VmHWM of the pinpointd child, read before it is killed (top level: max of both runs).",
-            "site_query: N concurrent tokio tasks sharing one gRPC channel, GetLandingSite(top_k 5) after the feed; answers counted by kind (UNAVAILABLE etc. when no site exists), all timed."
+            "Latency quantiles from /metrics are the upper bound of the cumulative histogram bucket where the quantile falls; null without observations or when it falls in +Inf.",
+            "Top-level latencies and site queries come from the nominal iceoryx2 run (real-time feed): state_update = pinpoint_frame_to_state_seconds (accepted -> state updated), lidar_to_dem = stage dem_ingest (one LIDAR frame, or one camera frame orthorectified, onto the rolling DEM), frame_to_site = pinpoint_frame_to_site_seconds (the newest frame a fusion took -> its sites published), shm_ingest = pinpoint_shm_ingest_seconds (iceoryx2 publish stamp -> accepted).",
+            "Throughput: accepted frames (GetStats) / feed wall time at fast pace; MB/s uses the scenario's mean protobuf-encoded frame size (the stats count no bytes; the shm layout differs).",
+            "Site queries: N tasks sharing one gRPC channel, together at query_rate_hz, from the first site until the feed ends; every answer timed.",
+            "peak_rss_mb = VmHWM of the nominal runs' pinpointd. The load run samples VmRSS every 0.5 s; growth = (max after warm-up - value at warm-up) / value at warm-up, warm-up = the first quarter of the run.",
+            "The simulated acquisition runs in this process on the same 2 cores as pinpointd and the query clients."
         ],
     }))
 }

@@ -8,6 +8,10 @@
 //! message is one protobuf-encoded `pinpoint.v1.SensorFrame` whose `log_time` and `publish_time`
 //! are the frame's mission time (`header.t_ns`) and whose `sequence` is `header.seq` (saturated to
 //! `u32::MAX`). Chunks are not compressed. The same frames give byte-identical files.
+//!
+//! Other messages may share the file on their own channels: Pinpoint outputs
+//! ([`McapLog::write_message`]) and Foxglove-schema views ([`McapLog::write_foxglove`], see
+//! [`crate::mcap_foxglove`]); [`read_frames`] skips them.
 
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
@@ -59,6 +63,10 @@ pub enum McapLogError {
     NoHeader { index: u64, kind: &'static str },
     #[error("cannot write the MCAP file: {0}")]
     Io(#[source] std::io::Error),
+    #[error("the message for {topic} has no schema")]
+    NoSchema { topic: String },
+    #[error("cannot encode the message for {topic}: {message}")]
+    Encode { topic: String, message: String },
     #[error("cannot write the MCAP file: {0}")]
     Write(#[source] mcap::McapError),
     #[error("not an MCAP file: it does not start with the MCAP magic bytes")]
@@ -204,12 +212,52 @@ impl<W: Write + Seek> McapLog<W> {
         data: &[u8],
         t_ns: u64,
     ) -> Result<(), McapLogError> {
+        self.write_with_schema(
+            topic,
+            schema_name,
+            pinpoint_proto::FILE_DESCRIPTOR_SET,
+            data,
+            t_ns,
+        )
+    }
+
+    /// Appends one message of a Foxglove schema (`foxglove::messages::RawImage`, `Grid`, ...) on
+    /// `topic`, logged at `t_ns`, protobuf-encoded with the schema the crate ships (named
+    /// `foxglove.RawImage`, ...). Schema and channel are added on first use; [`read_frames`]
+    /// skips these (see `crate::mcap_foxglove`).
+    pub fn write_foxglove<M: foxglove::Encode>(
+        &mut self,
+        topic: &str,
+        message: &M,
+        t_ns: u64,
+    ) -> Result<(), McapLogError> {
+        let schema = M::get_schema().ok_or(McapLogError::NoSchema {
+            topic: topic.to_owned(),
+        })?;
+        let mut data = Vec::with_capacity(message.encoded_len().unwrap_or(0));
+        message
+            .encode(&mut data)
+            .map_err(|e| McapLogError::Encode {
+                topic: topic.to_owned(),
+                message: e.to_string(),
+            })?;
+        self.write_with_schema(topic, &schema.name, &schema.data, &data, t_ns)
+    }
+
+    fn write_with_schema(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema_data: &[u8],
+        data: &[u8],
+        t_ns: u64,
+    ) -> Result<(), McapLogError> {
         let schema_id = match self.other_schemas.get(schema_name) {
             Some(&id) => id,
             None => {
                 let id = self
                     .writer
-                    .add_schema(schema_name, ENCODING, pinpoint_proto::FILE_DESCRIPTOR_SET)
+                    .add_schema(schema_name, ENCODING, schema_data)
                     .map_err(write_error)?;
                 self.other_schemas.insert(schema_name.to_owned(), id);
                 id

@@ -4,7 +4,9 @@
 //! `pinpoint_proto::shm` and leaves judging the values to pinpointd (which validates every
 //! sample). Shared memory has no "absent": a missing vector or quaternion is sent as NaN, so the
 //! service rejects it with the field's name. LIDAR and camera data are written in place into the
-//! loaned sample.
+//! loaned sample. Every sample's header is stamped with the CLOCK_MONOTONIC time of its send
+//! (`ShmHeader::publish_mono_ns`), right before the send, so pinpointd can measure publish ->
+//! accepted.
 //!
 //! iceoryx2 ports are not `Send`: keep a `ShmPublisher` on the thread that made it.
 
@@ -16,9 +18,9 @@ use iceoryx2::prelude::*;
 
 use pinpoint_core::frame::MAX_DOPPLER_BEAMS;
 use pinpoint_proto::shm::{
-    self, RAY_MODEL_PINHOLE, ShmAltimeter, ShmCameraHeader, ShmDoppler, ShmDopplerBeam, ShmError,
-    ShmHeader, ShmImu, ShmLidarPoint, ShmLidarPointsHeader, ShmNavFix, ShmPose,
-    ShmRangeImageHeader, ShmStarTracker, ShmSunSensor, Topic,
+    self, FrameUserHeader, RAY_MODEL_PINHOLE, ShmAltimeter, ShmCameraHeader, ShmDoppler,
+    ShmDopplerBeam, ShmError, ShmHeader, ShmImu, ShmLidarPoint, ShmLidarPointsHeader, ShmNavFix,
+    ShmPose, ShmRangeImageHeader, ShmStarTracker, ShmSunSensor, Topic,
 };
 use pinpoint_proto::v1;
 use pinpoint_proto::v1::sensor_frame::Frame as Wire;
@@ -125,6 +127,15 @@ fn header(h: &Option<v1::FrameHeader>) -> Result<ShmHeader, ShmError> {
     }
 }
 
+/// Stamps an unstamped header with now, after the payload is written and right before the send
+/// (a header the caller stamped itself is left as it is).
+fn stamp(header: &mut impl FrameUserHeader) {
+    let h = header.shm_header_mut();
+    if h.publish_mono_ns == 0 {
+        h.publish_mono_ns = shm::monotonic_now_ns();
+    }
+}
+
 impl ShmPublisher {
     /// Opens (or creates) every topic under `prefix`.
     pub fn new(prefix: &str) -> Result<Self, ShmError> {
@@ -159,7 +170,8 @@ impl ShmPublisher {
     }
 
     /// Sends a fixed-size payload with its header as is (also for tests that need to send
-    /// values a protobuf frame could not carry).
+    /// values a protobuf frame could not carry), except that a `publish_mono_ns` of 0 is
+    /// stamped with the time of the send.
     pub fn send_fixed<P: Debug + ZeroCopySend>(
         &self,
         publisher: &FixedPub<P>,
@@ -171,15 +183,19 @@ impl ShmPublisher {
             .loan_uninit()
             .map_err(|e| send_error(&self.prefix, topic, e))?;
         *sample.user_header_mut() = header;
+        let mut sample = sample.write_payload(payload);
+        stamp(sample.user_header_mut());
         let reached = sample
-            .write_payload(payload)
             .send()
             .map_err(|e| send_error(&self.prefix, topic, e))?;
         self.ring();
         Ok(reached)
     }
 
-    fn send_slice<T: Debug + Copy + ZeroCopySend, H: Debug + Default + ZeroCopySend>(
+    fn send_slice<
+        T: Debug + Copy + ZeroCopySend,
+        H: Debug + Default + ZeroCopySend + FrameUserHeader,
+    >(
         &self,
         publisher: &SlicePub<T, H>,
         topic: Topic,
@@ -190,20 +206,21 @@ impl ShmPublisher {
             .loan_slice_uninit(data.len())
             .map_err(|e| send_error(&self.prefix, topic, e))?;
         *sample.user_header_mut() = header;
+        let mut sample = sample.write_from_slice(data);
+        stamp(sample.user_header_mut());
         let reached = sample
-            .write_from_slice(data)
             .send()
             .map_err(|e| send_error(&self.prefix, topic, e))?;
         self.ring();
         Ok(reached)
     }
 
-    /// Raw IMU payload (for tests and tools).
+    /// Raw IMU payload (for tests and tools; `publish_mono_ns` as in [`Self::send_fixed`]).
     pub fn send_imu(&self, header: ShmHeader, payload: ShmImu) -> Result<usize, ShmError> {
         self.send_fixed(&self.imu, Topic::Imu, header, payload)
     }
 
-    /// Raw range image (for tests and tools).
+    /// Raw range image (for tests and tools; `publish_mono_ns` as in [`Self::send_fixed`]).
     pub fn send_range_image(
         &self,
         header: ShmRangeImageHeader,

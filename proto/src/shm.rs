@@ -42,13 +42,19 @@ pub const MAX_PUBLISHERS: usize = 16;
 /// Subscribers one topic may have.
 pub const MAX_SUBSCRIBERS: usize = 8;
 
-/// The fixed header of every frame.
+/// The fixed header of every frame. 64 bytes: `t_ns` at 0, `seq` at 8, `publish_mono_ns` at
+/// 16, `sensor_id_len` at 24, `sensor_id` at 28, 4 bytes of padding.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("pinpoint.v1.ShmHeader")]
 pub struct ShmHeader {
     pub t_ns: u64,
     pub seq: u64,
+    /// When the publisher sent the sample: CLOCK_MONOTONIC nanoseconds ([`monotonic_now_ns`],
+    /// the same clock in every process on the host), stamped right before the send. 0: not
+    /// stamped. pinpointd measures publish -> accepted with it (`pinpoint_shm_ingest_seconds`);
+    /// it is transport metadata, not part of the frame.
+    pub publish_mono_ns: u64,
     /// Bytes of `sensor_id` in use.
     pub sensor_id_len: u32,
     pub sensor_id: [u8; SENSOR_ID_BYTES],
@@ -80,6 +86,7 @@ impl ShmHeader {
         Ok(ShmHeader {
             t_ns,
             seq,
+            publish_mono_ns: 0,
             sensor_id_len: bytes.len() as u32,
             sensor_id: id,
         })
@@ -91,6 +98,47 @@ impl ShmHeader {
         self.sensor_id.get(..len).unwrap_or(&[])
     }
 }
+
+/// CLOCK_MONOTONIC now, nanoseconds: the clock of [`ShmHeader::publish_mono_ns`]. One clock for
+/// every process on the host (unlike `std::time::Instant`, whose value cannot be shared), so a
+/// subscriber can subtract a publisher's stamp from its own reading.
+pub fn monotonic_now_ns() -> u64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
+    let secs = u64::try_from(t.tv_sec).unwrap_or(0);
+    let nanos = u64::try_from(t.tv_nsec).unwrap_or(0);
+    secs.saturating_mul(1_000_000_000).saturating_add(nanos)
+}
+
+/// A user header that is, or begins with, [`ShmHeader`] (so a publisher can stamp
+/// `publish_mono_ns` after writing the payload, whatever the topic).
+pub trait FrameUserHeader {
+    fn shm_header(&self) -> &ShmHeader;
+    fn shm_header_mut(&mut self) -> &mut ShmHeader;
+}
+
+impl FrameUserHeader for ShmHeader {
+    fn shm_header(&self) -> &ShmHeader {
+        self
+    }
+    fn shm_header_mut(&mut self) -> &mut ShmHeader {
+        self
+    }
+}
+
+macro_rules! frame_user_header {
+    ($($t:ty),*) => {$(
+        impl FrameUserHeader for $t {
+            fn shm_header(&self) -> &ShmHeader {
+                &self.header
+            }
+            fn shm_header_mut(&mut self) -> &mut ShmHeader {
+                &mut self.header
+            }
+        }
+    )*};
+}
+
+frame_user_header!(ShmLidarPointsHeader, ShmRangeImageHeader, ShmCameraHeader);
 
 /// A 3-vector in a `#[repr(C)]` payload.
 pub type ShmVec3 = [f64; 3];
@@ -741,6 +789,34 @@ mod tests {
         let h = ShmHeader::new(1, 2, "camera0").unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(h.sensor_id_bytes(), b"camera0");
         assert!(ShmHeader::new(1, 2, &"x".repeat(40)).is_err());
+    }
+
+    #[test]
+    fn header_layout_is_fixed() {
+        use std::mem::{align_of, offset_of, size_of};
+        assert_eq!(SENSOR_ID_BYTES, 32);
+        assert_eq!(size_of::<ShmHeader>(), 64);
+        assert_eq!(align_of::<ShmHeader>(), 8);
+        assert_eq!(offset_of!(ShmHeader, t_ns), 0);
+        assert_eq!(offset_of!(ShmHeader, seq), 8);
+        assert_eq!(offset_of!(ShmHeader, publish_mono_ns), 16);
+        assert_eq!(offset_of!(ShmHeader, sensor_id_len), 24);
+        assert_eq!(offset_of!(ShmHeader, sensor_id), 28);
+        // The slice topics' headers begin with it.
+        assert_eq!(offset_of!(ShmLidarPointsHeader, header), 0);
+        assert_eq!(offset_of!(ShmRangeImageHeader, header), 0);
+        assert_eq!(offset_of!(ShmCameraHeader, header), 0);
+        let h = ShmHeader::new(1, 2, "imu0").unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(h.publish_mono_ns, 0, "a new header is not stamped");
+    }
+
+    #[test]
+    fn the_monotonic_clock_moves_forward() {
+        let a = monotonic_now_ns();
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        let b = monotonic_now_ns();
+        assert!(a > 0);
+        assert!(b >= a + 2_000_000, "{a} -> {b}");
     }
 
     #[test]

@@ -80,9 +80,12 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
-    /// The default scenario through a pinpointd child, once over iceoryx2 and once over gRPC:
-    /// per-stage p50/p99 latencies, frame-to-site latency, ingest throughput, GetLandingSite
-    /// latency under concurrent clients, peak memory. Prints JSON. Build with --release.
+    /// The default scenario through pinpointd children, over iceoryx2 and over gRPC: in real
+    /// time (per-stage p50/p99, frame-to-state, frame-to-site, iceoryx2 publish-to-accepted,
+    /// GetLandingSite latency at a steady rate from concurrent clients, peak memory), as fast as
+    /// possible (ingest frames/s and MB/s), and at a multiple of the nominal frame rates
+    /// (memory growth, drops). About 4 x --duration-s plus setup. Prints JSON. Build with
+    /// --release.
     E2e {
         /// The pinpointd binary (default: the one next to this executable).
         #[arg(long, value_name = "PATH")]
@@ -93,9 +96,12 @@ enum BenchCommand {
         /// Concurrent GetLandingSite clients.
         #[arg(long, default_value_t = 100)]
         clients: usize,
-        /// GetLandingSite requests in total, over all clients.
-        #[arg(long, default_value_t = 2000)]
-        requests: usize,
+        /// GetLandingSite requests per second, all clients together.
+        #[arg(long, value_name = "HZ", default_value_t = 1000.0)]
+        query_rate_hz: f64,
+        /// Frame rates of the load run, times the nominal rates (0: no load run).
+        #[arg(long, value_name = "X", default_value_t = 2.0)]
+        load_factor: f64,
         /// Print JSON (the only format; accepted for symmetry with the other commands).
         #[arg(long)]
         json: bool,
@@ -1168,14 +1174,16 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             pinpointd,
             duration_s,
             clients,
-            requests,
+            query_rate_hz,
+            load_factor,
             json: _,
         }) => {
             let args = pinpoint_client::bench_e2e::E2eArgs {
                 pinpointd,
                 duration_s,
                 clients,
-                requests,
+                query_rate_hz,
+                load_factor,
             };
             let figures = pinpoint_client::bench_e2e::run(&args)
                 .await

@@ -10,10 +10,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 
 use pinpoint_client::ShmPublisher;
-use pinpoint_core::terrain::grid::GridGeometry;
 use pinpoint_core::terrain::rolling::PriorDem;
 use pinpoint_proto::convert::to_wire::frame_to_wire;
-use pinpoint_sim::orbital::OrbitalParams;
+use pinpoint_sim::orbital::{OrbitalParams, track_geometry};
 use pinpoint_sim::{DemoConfig, DemoSim};
 
 use crate::config::Config;
@@ -45,14 +44,8 @@ impl PreparedDemo {
     /// `cell_size_m`, covering the whole descent track with `margin_m` around it: what the
     /// regional map gets in place of the orbital DEM a mission would load.
     pub fn orbital_prior(&self, cell_size_m: f64, margin_m: f64) -> anyhow::Result<PriorDem> {
-        let d = &self.sim.config().descent;
-        let (a, b) = (d.start_position_map_m, d.end_position_map_m);
-        let (east_lo, east_hi) = (a.x.min(b.x) - margin_m, a.x.max(b.x) + margin_m);
-        let (north_lo, north_hi) = (a.y.min(b.y) - margin_m, a.y.max(b.y) + margin_m);
-        let cols = ((east_hi - east_lo) / cell_size_m).ceil().max(1.0) as usize;
-        let rows = ((north_hi - north_lo) / cell_size_m).ceil().max(1.0) as usize;
-        let geometry =
-            GridGeometry::new(east_lo, north_hi, cell_size_m, rows, cols).context("orbital map")?;
+        let geometry = track_geometry(&self.sim.config().descent, cell_size_m, margin_m)
+            .context("orbital map")?;
         let elevation_m = pinpoint_sim::orbital::orbital_dem(
             self.sim.terrain(),
             &geometry,

@@ -50,6 +50,10 @@ pub struct Stages {
     regional_every: u64,
     /// Fusions handed out so far.
     dispatches: u64,
+    /// When the newest LIDAR or camera frame was accepted, and that time for the fusion in
+    /// flight (for `pinpoint_frame_to_site_seconds`).
+    newest_data_accepted_at: Option<Instant>,
+    in_flight_data_accepted_at: Option<Instant>,
     /// New LIDAR or camera data since the last fusion was handed out.
     dem_dirty: bool,
     /// `dem.fusion_clock = "mission"`: the period in frame time, and the period slot of the
@@ -104,6 +108,8 @@ impl Stages {
             regional,
             regional_every: u64::from(r.fuse_every.max(1)),
             dispatches: 0,
+            newest_data_accepted_at: None,
+            in_flight_data_accepted_at: None,
             dem_dirty: false,
             fusion_period: Duration::from_secs_f64(config.dem.fusion_period_s),
             mission_period_ns: (config.dem.fusion_clock == FusionClock::Mission)
@@ -180,6 +186,10 @@ impl Stages {
         if let Some(at) = accepted_at {
             self.telemetry
                 .frame_to_state(done.saturating_duration_since(at));
+        }
+        if matches!(frame.payload, Payload::Lidar(_) | Payload::Camera(_)) && accepted_at.is_some()
+        {
+            self.newest_data_accepted_at = accepted_at;
         }
         match &frame.payload {
             Payload::Lidar(scan) => match self.estimator.pose_body_to_map() {
@@ -342,6 +352,7 @@ impl Stages {
         };
         if self.worker.as_ref().is_some_and(|w| w.submit(job)) {
             self.dispatches += 1;
+            self.in_flight_data_accepted_at = self.newest_data_accepted_at;
             self.in_flight = true;
             self.dem_dirty = false;
             self.last_dispatch = Some(now);
@@ -414,6 +425,9 @@ impl Stages {
             match h.result {
                 Ok(assessment) => {
                     s.hazards_completed += 1;
+                    if let Some(at) = self.in_flight_data_accepted_at.take() {
+                        self.telemetry.frame_to_site(at.elapsed());
+                    }
                     self.hazard = Ok(Arc::new(HazardSnapshot {
                         assessment,
                         t_ns: h.t_ns,

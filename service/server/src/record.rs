@@ -10,6 +10,15 @@
 //! sites on `/pinpoint/v1/sites` (`pinpoint.v1.LandingSites`, at the DEM's newest frame time)
 //! whenever a new hazard assessment arrives. [`Recorder::finish`] (at shutdown) drains the
 //! channel and writes the summary and footer.
+//!
+//! Beside those, the same thread writes Foxglove-schema channels so the file opens in Foxglove
+//! or Lichtblick (`pinpoint_client::mcap_foxglove`): each camera frame as a `foxglove.RawImage`
+//! (and its `foxglove.CameraCalibration`), each LIDAR frame as a `foxglove.PointCloud`, on
+//! `/foxglove/tf` the `map` -> `body` pose of each recorded state and the `body` -> sensor
+//! extrinsics of each camera and LIDAR frame (`foxglove.FrameTransforms`), each new fused DEM
+//! on `/foxglove/dem` and each new hazard assessment on `/foxglove/hazard` (`foxglove.Grid`, at
+//! most once per fusion and once per [`GRID_PERIOD_NS`] of mission time). Replay reads only the
+//! `/pinpoint/v1/` channels.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -21,8 +30,10 @@ use std::time::Instant;
 
 use prost::Message as _;
 
+use pinpoint_client::mcap_foxglove;
 use pinpoint_client::mcap_log::{McapLog, McapLogError};
 use pinpoint_core::frame::Frame;
+use pinpoint_core::terrain::cell_mean::Dem;
 use pinpoint_proto::convert::{outputs, to_wire};
 
 use crate::snapshot::{HazardSnapshot, Snapshot};
@@ -33,11 +44,25 @@ pub const STATE_TOPIC: &str = "/pinpoint/v1/state";
 pub const SITES_TOPIC: &str = "/pinpoint/v1/sites";
 /// Items the channel holds before the newest are dropped.
 pub const CAPACITY: usize = 4096;
+/// Mission time between two recorded `/foxglove/dem` grids, and between two `/foxglove/hazard`
+/// grids, ns: a 512 x 512 DEM is 1 MiB and its hazard grid 1.5 MiB, and fusions may run twice
+/// a second, so a new map is recorded as a grid only once its newest data is this much newer
+/// than the last one recorded (the `/pinpoint/v1/sites` channel still gets every assessment).
+pub const GRID_PERIOD_NS: u64 = 1_000_000_000;
 
 enum Item {
     Frame(Box<Frame>),
-    Snapshot(Arc<Snapshot>, bool),
+    Snapshot(Arc<Snapshot>, Changed),
     Finish,
+}
+
+/// What a snapshot brings that the recording does not have yet.
+#[derive(Debug, Clone, Copy)]
+struct Changed {
+    /// A new hazard assessment (sites and hazard layers).
+    hazard: bool,
+    /// A new fused DEM.
+    dem: bool,
 }
 
 /// The sending side, shared by ingest and the pipeline thread.
@@ -50,6 +75,8 @@ pub struct Recorder {
     path: String,
     /// The assessment last recorded (to record sites only when they change).
     last_sites: Mutex<Option<Arc<HazardSnapshot>>>,
+    /// The DEM last recorded (to record it only when a fusion makes a new one).
+    last_dem: Mutex<Option<Arc<Dem>>>,
 }
 
 impl std::fmt::Debug for Item {
@@ -80,6 +107,7 @@ impl Recorder {
             handle: Mutex::new(Some(handle)),
             path: path.display().to_string(),
             last_sites: Mutex::new(None),
+            last_dem: Mutex::new(None),
         }))
     }
 
@@ -124,23 +152,14 @@ impl Recorder {
         self.offer(Item::Frame(Box::new(frame.clone())));
     }
 
-    /// A published snapshot: its state, and its sites when the assessment is new.
+    /// A published snapshot: its state, its sites and hazard layers when the assessment is
+    /// new, and its DEM when a fusion made a new one.
     pub fn snapshot(&self, snapshot: &Arc<Snapshot>) {
-        let new_sites = match &snapshot.hazard {
-            Ok(h) => {
-                let mut last = self
-                    .last_sites
-                    .lock()
-                    .unwrap_or_else(PoisonError::into_inner);
-                let changed = last.as_ref().is_none_or(|l| !Arc::ptr_eq(l, h));
-                if changed {
-                    *last = Some(h.clone());
-                }
-                changed
-            }
-            Err(_) => false,
+        let changed = Changed {
+            hazard: is_new(&self.last_sites, snapshot.hazard.as_ref().ok()),
+            dem: is_new(&self.last_dem, snapshot.dem.as_ref().ok()),
         };
-        self.offer(Item::Snapshot(snapshot.clone(), new_sites));
+        self.offer(Item::Snapshot(snapshot.clone(), changed));
     }
 
     /// Drains the channel, writes the summary and footer and joins the thread. Later calls do
@@ -169,11 +188,25 @@ impl Recorder {
     }
 }
 
+/// Whether `current` is another `Arc` than the one last seen (and remembers it).
+fn is_new<T>(last: &Mutex<Option<Arc<T>>>, current: Option<&Arc<T>>) -> bool {
+    let Some(current) = current else {
+        return false;
+    };
+    let mut last = last.lock().unwrap_or_else(PoisonError::into_inner);
+    let changed = last.as_ref().is_none_or(|l| !Arc::ptr_eq(l, current));
+    if changed {
+        *last = Some(current.clone());
+    }
+    changed
+}
+
 fn write_all(
     mut log: McapLog<std::io::BufWriter<std::fs::File>>,
     rx: Receiver<Item>,
 ) -> Result<u64, McapLogError> {
     let mut failed = None;
+    let mut grids = GridTimes::default();
     while let Ok(item) = rx.recv() {
         if failed.is_some() {
             if matches!(item, Item::Finish) {
@@ -183,29 +216,10 @@ fn write_all(
         }
         let written = match item {
             Item::Finish => break,
-            Item::Frame(frame) => log.write(&to_wire::frame_to_wire(&frame)),
-            Item::Snapshot(s, new_sites) => {
-                let state = outputs::lander_state(&s.state, s.seq);
-                let mut r = log.write_message(
-                    STATE_TOPIC,
-                    "pinpoint.v1.LanderState",
-                    &state.encode_to_vec(),
-                    s.state.t_ns,
-                );
-                if new_sites
-                    && r.is_ok()
-                    && let Ok(h) = &s.hazard
-                {
-                    let sites = crate::api::landing_sites_wire(h, usize::MAX);
-                    r = log.write_message(
-                        SITES_TOPIC,
-                        "pinpoint.v1.LandingSites",
-                        &sites.encode_to_vec(),
-                        h.t_ns,
-                    );
-                }
-                r
-            }
+            Item::Frame(frame) => log
+                .write(&to_wire::frame_to_wire(&frame))
+                .and_then(|()| mcap_foxglove::write_frame(&mut log, &frame)),
+            Item::Snapshot(s, changed) => write_snapshot(&mut log, &s, changed, &mut grids),
         };
         if let Err(e) = written {
             tracing::error!("cannot write the recording: {e}; later items are dropped");
@@ -217,5 +231,74 @@ fn write_all(
     match failed {
         Some(e) => Err(e),
         None => finished,
+    }
+}
+
+/// The newest-data times of the last DEM and hazard grids recorded.
+#[derive(Debug, Default)]
+struct GridTimes {
+    dem: Option<u64>,
+    hazard: Option<u64>,
+}
+
+/// Whether a grid of data up to `t_ns` is due after the one of `last` (and remembers it).
+fn grid_due(last: &mut Option<u64>, t_ns: u64) -> bool {
+    if last.is_some_and(|l| t_ns < l.saturating_add(GRID_PERIOD_NS)) {
+        return false;
+    }
+    *last = Some(t_ns);
+    true
+}
+
+/// A snapshot's state, and what `changed` says is new: sites and hazard layers, the DEM.
+fn write_snapshot<W: std::io::Write + std::io::Seek>(
+    log: &mut McapLog<W>,
+    s: &Snapshot,
+    changed: Changed,
+    grids: &mut GridTimes,
+) -> Result<(), McapLogError> {
+    let state = outputs::lander_state(&s.state, s.seq);
+    log.write_message(
+        STATE_TOPIC,
+        "pinpoint.v1.LanderState",
+        &state.encode_to_vec(),
+        s.state.t_ns,
+    )?;
+    mcap_foxglove::write_state(log, &s.state)?;
+    if changed.dem
+        && let Ok(dem) = &s.dem
+        && grid_due(&mut grids.dem, dem.t_ns)
+    {
+        mcap_foxglove::write_dem(log, dem)?;
+    }
+    if changed.hazard
+        && let Ok(h) = &s.hazard
+    {
+        let sites = crate::api::landing_sites_wire(h, usize::MAX);
+        log.write_message(
+            SITES_TOPIC,
+            "pinpoint.v1.LandingSites",
+            &sites.encode_to_vec(),
+            h.t_ns,
+        )?;
+        if grid_due(&mut grids.hazard, h.t_ns) {
+            mcap_foxglove::write_hazard(log, h.t_ns, &h.assessment.layers)?;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grids_are_recorded_at_most_once_a_grid_period() {
+        let mut last = None;
+        assert!(grid_due(&mut last, 5));
+        assert!(!grid_due(&mut last, 5));
+        assert!(!grid_due(&mut last, 5 + GRID_PERIOD_NS - 1));
+        assert!(grid_due(&mut last, 5 + GRID_PERIOD_NS));
+        assert_eq!(last, Some(5 + GRID_PERIOD_NS));
     }
 }

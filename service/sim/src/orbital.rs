@@ -12,6 +12,9 @@ use rand_chacha::ChaCha8Rng;
 
 use pinpoint_core::terrain::grid::GridGeometry;
 
+use pinpoint_core::terrain::grid::GridError;
+
+use crate::descent::DemoDescent;
 use crate::noise::gaussian;
 use crate::terrain::Terrain;
 
@@ -83,6 +86,34 @@ pub fn orbital_dem(
         .collect()
 }
 
+/// A grid of `cell_size_m` cells over the descent's ground track (its start, end and
+/// waypoints) with `margin_m` on every side: where an orbital map of the descent is needed.
+pub fn track_geometry(
+    descent: &DemoDescent,
+    cell_size_m: f64,
+    margin_m: f64,
+) -> Result<GridGeometry, GridError> {
+    let points = [descent.start_position_map_m, descent.end_position_map_m]
+        .into_iter()
+        .chain(descent.waypoints.iter().map(|w| w.position_map_m));
+    let (mut east_lo, mut east_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut north_lo, mut north_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for p in points {
+        east_lo = east_lo.min(p.x - margin_m);
+        east_hi = east_hi.max(p.x + margin_m);
+        north_lo = north_lo.min(p.y - margin_m);
+        north_hi = north_hi.max(p.y + margin_m);
+    }
+    let side = |lo: f64, hi: f64| ((hi - lo) / cell_size_m).ceil().max(1.0) as usize;
+    GridGeometry::new(
+        east_lo,
+        north_hi,
+        cell_size_m,
+        side(north_lo, north_hi),
+        side(east_lo, east_hi),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -111,5 +142,17 @@ mod tests {
         // Deterministic from the seed, different for another.
         assert_eq!(map, orbital_dem(&terrain, &geometry, &params, 7));
         assert_ne!(map, orbital_dem(&terrain, &geometry, &params, 8));
+    }
+
+    #[test]
+    fn the_track_grid_covers_the_descent_with_its_margin() {
+        let descent = DemoDescent::default();
+        let g = track_geometry(&descent, 4.0, 100.0).unwrap();
+        for p in [descent.start_position_map_m, descent.end_position_map_m] {
+            for (de, dn) in [(-99.0, -99.0), (99.0, 99.0), (-99.0, 99.0), (99.0, -99.0)] {
+                assert!(g.cell_of(p.x + de, p.y + dn).is_some(), "{p:?} {de} {dn}");
+            }
+        }
+        assert!(track_geometry(&descent, f64::NAN, 100.0).is_err());
     }
 }

@@ -287,6 +287,7 @@ async fn get_dem(State(s): State<ApiState>, Query(q): Query<HashMap<String, Stri
 
 async fn metrics(State(s): State<ApiState>) -> Response {
     let mut body = super::metrics::render(&s.stats(), &s.snapshot());
+    super::metrics::render_ingest(&mut body, s.ingestor.shm_ingest_latency());
     if let Some(r) = s.ingestor.recorder() {
         body.push_str(&r.metrics());
     }

@@ -1,6 +1,7 @@
 //! Prometheus text exposition of the ingest counters and pipeline progress, and the stage
 //! telemetry behind it ([`Telemetry`]: per-stage latency histograms and deadline misses, the
-//! frame-to-state latency, the live queue depths).
+//! frame-to-state latency, the live queue depths); and the iceoryx2 publish -> accepted latency
+//! the ingest thread records ([`render_ingest`]).
 //!
 //! Rendered by hand from the service's own counters, like the rest of `/metrics` (no `metrics`
 //! facade, no global recorder): the histograms are fixed-bucket atomics shared by the pipeline
@@ -23,29 +24,53 @@ pub const BUCKETS_S: [f64; 20] = [
     1.0, 2.5, 5.0, 10.0, 30.0,
 ];
 
+/// Upper bounds of `pinpoint_shm_ingest_seconds`, seconds: iceoryx2 publish -> accepted is
+/// microseconds (the target p99 is 100 us), so these resolve 5 us to 100 ms.
+pub const SHM_INGEST_BUCKETS_S: [f64; 15] = [
+    5e-6, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 0.1, 1.0,
+];
+
+/// Upper bounds of `pinpoint_frame_to_site_seconds`, seconds: fusion plus assessment is a
+/// few hundred milliseconds (the target is 150 ms), so these resolve 25 ms steps there.
+pub const FRAME_TO_SITE_BUCKETS_S: [f64; 17] = [
+    0.01, 0.025, 0.05, 0.075, 0.1, 0.125, 0.15, 0.175, 0.2, 0.25, 0.3, 0.4, 0.5, 0.75, 1.0, 2.5,
+    10.0,
+];
+
 /// A latency histogram: counts per bucket (not cumulative; the last slot is `+Inf`) and the sum.
 #[derive(Debug)]
 pub struct Histogram {
-    buckets: [AtomicU64; BUCKETS_S.len() + 1],
+    /// Upper bounds, seconds, ascending.
+    bounds: &'static [f64],
+    /// `bounds.len() + 1` slots.
+    buckets: Box<[AtomicU64]>,
     sum_ns: AtomicU64,
 }
 
 impl Default for Histogram {
     fn default() -> Self {
-        Histogram {
-            buckets: [const { AtomicU64::new(0) }; BUCKETS_S.len() + 1],
-            sum_ns: AtomicU64::new(0),
-        }
+        Histogram::with_bounds(&BUCKETS_S)
     }
 }
 
 impl Histogram {
+    /// A histogram with these bucket upper bounds (seconds, ascending; `+Inf` is implied).
+    pub fn with_bounds(bounds: &'static [f64]) -> Self {
+        Histogram {
+            bounds,
+            buckets: (0..=bounds.len()).map(|_| AtomicU64::new(0)).collect(),
+            sum_ns: AtomicU64::new(0),
+        }
+    }
+
+    /// Records one observation. Never blocks.
     pub fn observe(&self, d: Duration) {
         let s = d.as_secs_f64();
-        let i = BUCKETS_S
+        let i = self
+            .bounds
             .iter()
             .position(|&b| s <= b)
-            .unwrap_or(BUCKETS_S.len());
+            .unwrap_or(self.bounds.len());
         if let Some(b) = self.buckets.get(i) {
             b.fetch_add(1, Ordering::Relaxed);
         }
@@ -69,7 +94,8 @@ impl Histogram {
         let mut cumulative = 0;
         for (i, b) in self.buckets.iter().enumerate() {
             cumulative += b.load(Ordering::Relaxed);
-            let le = BUCKETS_S
+            let le = self
+                .bounds
                 .get(i)
                 .map_or("+Inf".to_owned(), |b| b.to_string());
             let _ = writeln!(out, "{name}_bucket{{{labels}le=\"{le}\"}} {cumulative}");
@@ -137,6 +163,7 @@ pub struct Telemetry {
     started: Instant,
     stages: [StageMetric; 5],
     frame_to_state: Histogram,
+    frame_to_site: Histogram,
     queues: OnceLock<Arc<FrameQueues>>,
 }
 
@@ -167,6 +194,7 @@ impl Telemetry {
             started: Instant::now(),
             stages: Stage::ALL.map(ms),
             frame_to_state: Histogram::default(),
+            frame_to_site: Histogram::with_bounds(&FRAME_TO_SITE_BUCKETS_S),
             queues: OnceLock::new(),
         }
     }
@@ -213,6 +241,12 @@ impl Telemetry {
     /// Records the time from a frame's acceptance at ingest to the state estimator done with it.
     pub fn frame_to_state(&self, took: Duration) {
         self.frame_to_state.observe(took);
+    }
+
+    /// Records the wall time from the acceptance of the newest LIDAR or camera frame a fusion
+    /// took to that fusion's landing sites being ready.
+    pub fn frame_to_site(&self, took: Duration) {
+        self.frame_to_site.observe(took);
     }
 
     /// Runs of `stage` recorded so far.
@@ -283,6 +317,15 @@ impl Telemetry {
         );
         self.frame_to_state.render(o, name, "");
 
+        let name = "pinpoint_frame_to_site_seconds";
+        family(
+            o,
+            name,
+            "histogram",
+            "Wall time from the acceptance of the newest LIDAR or camera frame a fusion took to its landing sites being ready.",
+        );
+        self.frame_to_site.render(o, name, "");
+
         if let Some(q) = self.queues.get() {
             let name = "pinpoint_queue_depth";
             family(
@@ -324,6 +367,20 @@ fn escape(label: &str) -> String {
 
 fn family(out: &mut String, name: &str, kind: &str, help: &str) {
     let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
+}
+
+/// Appends the ingest thread's own metrics: `pinpoint_shm_ingest_seconds`, the time from an
+/// iceoryx2 publisher's send (`ShmHeader::publish_mono_ns`) to the frame accepted and queued.
+pub fn render_ingest(out: &mut String, shm_ingest: &Histogram) {
+    let name = "pinpoint_shm_ingest_seconds";
+    family(
+        out,
+        name,
+        "histogram",
+        "Time from an iceoryx2 publisher's send (CLOCK_MONOTONIC stamp in the shared-memory \
+         header) to the frame accepted and queued by pinpointd. Unstamped samples are not counted.",
+    );
+    shm_ingest.render(out, name, "");
 }
 
 /// Renders `/metrics`. Every name starts with `pinpoint_`.
@@ -377,6 +434,23 @@ pub fn render(stats: &v1::Stats, snapshot: &Snapshot) -> String {
             "{name}{{sensor=\"{}\"}} {}",
             escape(&s.sensor_id),
             s.queue_dropped
+        );
+    }
+
+    let name = "pinpoint_frames_lost_total";
+    family(
+        o,
+        name,
+        "counter",
+        "Frames that never reached the service (e.g. an iceoryx2 subscriber buffer overflow), \
+         per sensor, from gaps in the frames' seq.",
+    );
+    for s in &stats.sensors {
+        let _ = writeln!(
+            o,
+            "{name}{{sensor=\"{}\"}} {}",
+            escape(&s.sensor_id),
+            s.lost
         );
     }
 
@@ -557,6 +631,7 @@ mod tests {
                     count: 2,
                 }],
                 last_t_ns: Some(1_500_000_000),
+                lost: 4,
                 ..Default::default()
             }],
             ..Default::default()
@@ -571,7 +646,19 @@ mod tests {
         snapshot
             .telemetry
             .record(Stage::Fusion, Duration::from_secs(2));
-        let text = render(&stats, &snapshot);
+        let mut text = render(&stats, &snapshot);
+        let shm_ingest = Histogram::with_bounds(&SHM_INGEST_BUCKETS_S);
+        shm_ingest.observe(Duration::from_micros(7));
+        shm_ingest.observe(Duration::from_micros(70));
+        shm_ingest.observe(Duration::from_secs(3));
+        render_ingest(&mut text, &shm_ingest);
+        assert!(text.contains("pinpoint_shm_ingest_seconds_bucket{le=\"0.000005\"} 0"));
+        assert!(text.contains("pinpoint_shm_ingest_seconds_bucket{le=\"0.00001\"} 1"));
+        assert!(text.contains("pinpoint_shm_ingest_seconds_bucket{le=\"0.0001\"} 2"));
+        assert!(text.contains("pinpoint_shm_ingest_seconds_bucket{le=\"1\"} 2"));
+        assert!(text.contains("pinpoint_shm_ingest_seconds_bucket{le=\"+Inf\"} 3"));
+        assert!(text.contains("pinpoint_shm_ingest_seconds_count 3"));
+        assert!(text.contains("pinpoint_frames_lost_total{sensor=\"imu0\"} 4"));
         assert!(text.contains("pinpoint_stage_seconds_bucket{stage=\"state\",le=\"0.00005\"} 1"));
         assert!(text.contains("pinpoint_stage_seconds_bucket{stage=\"state\",le=\"+Inf\"} 1"));
         assert!(text.contains("pinpoint_stage_seconds_count{stage=\"fusion\"} 1"));

@@ -8,7 +8,7 @@ pub mod shm;
 pub mod stats;
 
 use std::sync::{Arc, Mutex, OnceLock, PoisonError};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use prost::Message;
 
@@ -16,6 +16,7 @@ use pinpoint_core::frame::Frame;
 use pinpoint_proto::convert::{FrameGate, Rejection, wire};
 use pinpoint_proto::v1;
 
+use crate::api::metrics::{Histogram, SHM_INGEST_BUCKETS_S};
 use crate::config::Config;
 use queues::FrameQueues;
 use stats::{IngestStats, Transport};
@@ -28,6 +29,8 @@ pub struct Ingestor {
     queues: Arc<FrameQueues>,
     /// `--record`: accepted frames are copied here.
     recorder: OnceLock<Arc<crate::record::Recorder>>,
+    /// iceoryx2 publish -> accepted (`pinpoint_shm_ingest_seconds`).
+    shm_ingest: Histogram,
 }
 
 impl Ingestor {
@@ -42,7 +45,26 @@ impl Ingestor {
                 config.sensors.iter().map(|s| s.id.as_str()),
             )),
             recorder: OnceLock::new(),
+            shm_ingest: Histogram::with_bounds(&SHM_INGEST_BUCKETS_S),
         }
+    }
+
+    /// Records the publish -> accepted time of an iceoryx2 frame accepted now, from its
+    /// header's `publish_mono_ns`. Unstamped (0) and future stamps (a clock that is not the
+    /// host's monotonic one) are not recorded. Never blocks.
+    pub fn observe_shm_ingest(&self, publish_mono_ns: u64) {
+        if publish_mono_ns == 0 {
+            return;
+        }
+        let now = pinpoint_proto::shm::monotonic_now_ns();
+        if let Some(ns) = now.checked_sub(publish_mono_ns) {
+            self.shm_ingest.observe(Duration::from_nanos(ns));
+        }
+    }
+
+    /// The iceoryx2 publish -> accepted histogram (for `/metrics`).
+    pub fn shm_ingest_latency(&self) -> &Histogram {
+        &self.shm_ingest
     }
 
     /// Copies every frame accepted from now on to `recorder` (once; later calls do nothing).
@@ -96,7 +118,11 @@ impl Ingestor {
                 error,
             })
             .and_then(|()| wire::frame_from_wire(frame));
-        self.submit(converted, transport)
+        self.submit_with_seq(
+            converted,
+            transport,
+            wire::wire_header(frame).map(|h| h.seq),
+        )
     }
 
     /// A frame converted by the transport (or its rejection): gate, count, queue.
@@ -104,6 +130,18 @@ impl Ingestor {
         &self,
         converted: Result<Frame, Rejection>,
         transport: Transport,
+    ) -> Result<(), Rejection> {
+        self.submit_with_seq(converted, transport, None)
+    }
+
+    /// As [`Ingestor::submit`], with the seq the frame's header claims (read by the transport
+    /// before conversion): a rejected frame's seq still counts as arrived, so it is not also
+    /// counted as lost upstream.
+    pub fn submit_with_seq(
+        &self,
+        converted: Result<Frame, Rejection>,
+        transport: Transport,
+        claimed_seq: Option<u64>,
     ) -> Result<(), Rejection> {
         let admitted = converted.and_then(|frame| {
             self.gate
@@ -116,6 +154,7 @@ impl Ingestor {
             Ok(frame) => {
                 let id = frame.header.sensor_id.as_str().to_owned();
                 let t_ns = frame.header.t_ns;
+                let seq = frame.header.seq;
                 let now = Instant::now();
                 if let Some(r) = self.recorder.get() {
                     r.frame(&frame);
@@ -123,7 +162,7 @@ impl Ingestor {
                 self.stats
                     .lock()
                     .unwrap_or_else(PoisonError::into_inner)
-                    .count_accepted(&id, t_ns, transport, now);
+                    .count_accepted(&id, t_ns, seq, transport, now);
                 let dropped = self.queues.push_at(frame, now);
                 if dropped > 0 {
                     self.stats
@@ -140,27 +179,21 @@ impl Ingestor {
                     "frame rejected: {}",
                     rejection.error
                 );
-                self.stats
-                    .lock()
-                    .unwrap_or_else(PoisonError::into_inner)
-                    .count_rejected(
-                        rejection.sensor_id.as_deref(),
-                        rejection.error.reason_code(),
-                    );
-                Err(rejection)
+                Err(self.reject(rejection, claimed_seq))
             }
         }
     }
 
-    /// Counts a rejection found before conversion (e.g. an oversized shared-memory sample).
-    pub fn reject(&self, rejection: Rejection) -> Rejection {
-        self.stats
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .count_rejected(
-                rejection.sensor_id.as_deref(),
-                rejection.error.reason_code(),
-            );
+    /// Counts a rejection (also one found before conversion, e.g. an oversized shared-memory
+    /// sample), with the seq its header claims when it could be read.
+    pub fn reject(&self, rejection: Rejection, claimed_seq: Option<u64>) -> Rejection {
+        let mut stats = self.stats.lock().unwrap_or_else(PoisonError::into_inner);
+        let id = rejection.sensor_id.as_deref();
+        if let Some(seq) = claimed_seq {
+            stats.count_seq(id, seq);
+        }
+        stats.count_rejected(id, rejection.error.reason_code());
+        drop(stats);
         rejection
     }
 

@@ -122,10 +122,15 @@ fn drain_fixed<P: Debug + ZeroCopySend>(
     loop {
         match sub.receive() {
             Ok(Some(sample)) => {
-                let _ = ingestor.submit(
-                    convert(sample.user_header(), sample.payload()),
+                let header = sample.user_header();
+                let accepted = ingestor.submit_with_seq(
+                    convert(header, sample.payload()),
                     Transport::Shm,
+                    Some(header.seq),
                 );
+                if accepted.is_ok() {
+                    ingestor.observe_shm_ingest(header.publish_mono_ns);
+                }
                 n += 1;
             }
             Ok(None) => return n,
@@ -149,18 +154,29 @@ fn drain_slice<T: Debug + ZeroCopySend, H: Debug + ZeroCopySend>(
             Ok(Some(sample)) => {
                 n += 1;
                 let header = sample.user_header();
+                let shm_header = header_of(header);
                 let bytes = size_of::<H>() + std::mem::size_of_val(sample.payload());
                 if let Err(error) = ingestor.check_size(bytes) {
-                    let id = std::str::from_utf8(header_of(header).sensor_id_bytes())
+                    let id = std::str::from_utf8(shm_header.sensor_id_bytes())
                         .ok()
                         .map(str::to_owned);
-                    ingestor.reject(Rejection {
-                        sensor_id: id,
-                        error,
-                    });
+                    ingestor.reject(
+                        Rejection {
+                            sensor_id: id,
+                            error,
+                        },
+                        Some(shm_header.seq),
+                    );
                     continue;
                 }
-                let _ = ingestor.submit(convert(header, sample.payload()), Transport::Shm);
+                let accepted = ingestor.submit_with_seq(
+                    convert(header, sample.payload()),
+                    Transport::Shm,
+                    Some(shm_header.seq),
+                );
+                if accepted.is_ok() {
+                    ingestor.observe_shm_ingest(shm_header.publish_mono_ns);
+                }
             }
             Ok(None) => return n,
             Err(e) => {

@@ -38,6 +38,43 @@ fn demo_id(id: &'static str) -> SensorId {
     }
 }
 
+impl DemoSensors {
+    /// Every sensor's frame rate times `factor` (periods divided by it, at least 1 ns): a load
+    /// test at `factor` times the nominal rates.
+    pub fn scale_rates(&mut self, factor: f64) {
+        let scale = |p: &mut u64| {
+            *p = ((*p as f64 / factor).round() as u64).max(1);
+        };
+        if let Some(c) = &mut self.imu {
+            scale(&mut c.period_ns);
+        }
+        if let Some(c) = &mut self.doppler {
+            scale(&mut c.period_ns);
+        }
+        if let Some(c) = &mut self.altimeter {
+            scale(&mut c.period_ns);
+        }
+        if let Some(c) = &mut self.star_tracker {
+            scale(&mut c.period_ns);
+        }
+        if let Some(c) = &mut self.sun_sensor {
+            scale(&mut c.period_ns);
+        }
+        if let Some(c) = &mut self.nav_fix {
+            scale(&mut c.period_ns);
+        }
+        if let Some(c) = &mut self.lidar {
+            scale(&mut c.period_ns);
+        }
+        for c in &mut self.lidar_stripes {
+            scale(&mut c.period_ns);
+        }
+        if let Some(c) = &mut self.camera {
+            scale(&mut c.period_ns);
+        }
+    }
+}
+
 impl Default for DemoSensors {
     fn default() -> Self {
         DemoSensors {
@@ -201,6 +238,26 @@ impl DemoSensors {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn scaling_the_rates_divides_every_period() {
+        let nominal = DemoSensors::default();
+        let mut fast = nominal.clone();
+        fast.scale_rates(2.0);
+        let periods = |s: &DemoSensors| -> Vec<u64> {
+            let mut p = vec![
+                s.imu.as_ref().map_or(0, |c| c.period_ns),
+                s.camera.as_ref().map_or(0, |c| c.period_ns),
+                s.lidar.as_ref().map_or(0, |c| c.period_ns),
+            ];
+            p.extend(s.lidar_stripes.iter().map(|c| c.period_ns));
+            p
+        };
+        for (n, f) in periods(&nominal).into_iter().zip(periods(&fast)) {
+            assert!(n > 0);
+            assert_eq!(f, n / 2, "{n} -> {f}");
+        }
+    }
 
     #[test]
     fn default_ids_are_valid() {
