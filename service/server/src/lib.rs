@@ -19,3 +19,4 @@ pub mod pipeline;
 pub mod record;
 pub mod server;
 pub mod snapshot;
+pub mod terrain_stage;

@@ -72,6 +72,8 @@ pub struct DemStats {
     pub regional_fusions_completed: u64,
     pub regional_fusions_failed: u64,
     pub last_regional_solve_s: Option<f64>,
+    /// Frames the terrain thread's full inbox could not take (wall fusion clock only).
+    pub terrain_frames_dropped: u64,
 }
 
 impl Snapshot {
