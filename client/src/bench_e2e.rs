@@ -36,6 +36,8 @@ use crate::{ClientError, GrpcPublisher, PerceptionClient, ShmPublisher};
 /// The regional map's cell size and reach, as pinpointd's defaults (`dem.regional`).
 const REGIONAL_CELL_M: f64 = 4.0;
 const REGIONAL_HALF_SIDE_M: f64 = 384.0 * 4.0 / 2.0;
+/// The load run's flash LIDAR side (16384 returns a frame).
+const LOAD_LIDAR_SIDE: usize = 128;
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -502,7 +504,8 @@ async fn nominal_run(spec: &RunSpec<'_>, args: &E2eArgs) -> Result<Value, String
         "stages": {
             "state": hist_summary(&stage("state")),
             "flow": hist_summary(&stage("flow")),
-            "dem_ingest": hist_summary(&stage("dem_ingest")),
+            "dem_lidar": hist_summary(&stage("dem_lidar")),
+            "dem_camera": hist_summary(&stage("dem_camera")),
             "fusion": hist_summary(&stage("fusion")),
             "hazard": hist_summary(&stage("hazard")),
         },
@@ -560,6 +563,11 @@ async fn throughput_run(spec: &RunSpec<'_>, est: (u64, u64)) -> Result<Value, St
 async fn load_run(spec: &RunSpec<'_>, factor: f64) -> Result<Value, String> {
     let mut config = spec.config.clone();
     config.sensors.scale_rates(factor);
+    // The flash LIDAR at 128 x 128 (16384 returns a frame), for the LIDAR-to-DEM figure.
+    if let Some(lidar) = &mut config.sensors.lidar {
+        lidar.rows = LOAD_LIDAR_SIDE;
+        lidar.cols = LOAD_LIDAR_SIDE;
+    }
     let prefix = format!("bench-e2e-{}-load", std::process::id());
     let service = Service::start(spec.bin, spec.service_config, &prefix)?;
     let url = service.grpc_url();
@@ -604,6 +612,7 @@ async fn load_run(spec: &RunSpec<'_>, factor: f64) -> Result<Value, String> {
         (Some(w), Some(m)) if w > 0.0 => Some((m - w) / w * 100.0),
         _ => None,
     };
+    let dem_lidar = buckets(&metrics, "pinpoint_stage_seconds", "stage=\"dem_lidar\"");
     let misses: u64 = metrics
         .lines()
         .filter(|l| l.starts_with("pinpoint_stage_deadline_misses_total"))
@@ -613,6 +622,8 @@ async fn load_run(spec: &RunSpec<'_>, factor: f64) -> Result<Value, String> {
     Ok(json!({
         "via": "shm",
         "rate_factor": factor,
+        "flash_lidar_returns_per_frame": LOAD_LIDAR_SIDE * LOAD_LIDAR_SIDE,
+        "dem_lidar": hist_summary(&dem_lidar),
         "frames_sent": report.frames,
         "frames_accepted": stats.accepted_total,
         "queue_dropped_total": stats.queue_dropped_total,
@@ -719,7 +730,7 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
         "clients": args.clients,
         "query_rate_hz": args.query_rate_hz,
         "state_update_p99_ms": get(&shm, &["frame_to_state", "p99_ms"]),
-        "lidar_to_dem_p99_ms": get(&shm, &["stages", "dem_ingest", "p99_ms"]),
+        "lidar_to_dem_p99_ms": get(&shm, &["stages", "dem_lidar", "p99_ms"]),
         "frame_to_site_p99_ms": get(&shm, &["frame_to_site", "p99_ms"]),
         "shm_ingest_p99_us": us(get(&shm, &["shm_ingest", "p99_ms"])),
         "shm_ingest_frames_per_s": get(&shm_fast, &["ingest_frames_per_s"]),
@@ -729,6 +740,7 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
         "site_query_p99_ms": get(&shm, &["site_query", "p99_ms"]),
         "peak_rss_mb": peak,
         "load_rss_growth_pct": get(&load, &["rss_growth_after_warmup_pct"]),
+        "lidar_16k_to_dem_p99_ms": get(&load, &["dem_lidar", "p99_ms"]),
         "est_frames": est.0,
         "est_bytes": est.1,
         "shm": shm,
@@ -738,9 +750,10 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
         "load": load,
         "notes": [
             "Latency quantiles from /metrics are the upper bound of the cumulative histogram bucket where the quantile falls; null without observations or when it falls in +Inf.",
-            "Top-level latencies and site queries come from the nominal iceoryx2 run (real-time feed): state_update = pinpoint_frame_to_state_seconds (accepted -> state updated), lidar_to_dem = stage dem_ingest (one LIDAR frame, or one camera frame orthorectified, onto the rolling DEM), frame_to_site = pinpoint_frame_to_site_seconds (the newest frame a fusion took -> its sites published), shm_ingest = pinpoint_shm_ingest_seconds (iceoryx2 publish stamp -> accepted).",
+            "Top-level latencies and site queries come from the nominal iceoryx2 run (real-time feed): state_update = pinpoint_frame_to_state_seconds (accepted -> state updated), lidar_to_dem = stage dem_lidar (one LIDAR frame's returns into the rolling DEM and the regional map; the demo's frames have 121 or 4096 returns), frame_to_site = pinpoint_frame_to_site_seconds (the newest frame a fusion took -> its sites published), shm_ingest = pinpoint_shm_ingest_seconds (iceoryx2 publish stamp -> accepted).",
             "Throughput: accepted frames (GetStats) / feed wall time at fast pace; MB/s uses the scenario's mean protobuf-encoded frame size (the stats count no bytes; the shm layout differs).",
             "Site queries: N tasks sharing one gRPC channel, together at query_rate_hz, from the first site until the feed ends; every answer timed.",
+            "The load run flies the flash LIDAR at 128 x 128 (16384 returns a frame; the demo's is 64 x 64): lidar_16k_to_dem_p99_ms is its dem_lidar p99 (stripe frames of 121 returns are in the same histogram).",
             "peak_rss_mb = VmHWM of the nominal runs' pinpointd. The load run samples VmRSS every 0.5 s; growth = (max after warm-up - value at warm-up) / value at warm-up, warm-up = the first quarter of the run.",
             "The simulated acquisition runs in this process on the same 2 cores as pinpointd and the query clients."
         ],

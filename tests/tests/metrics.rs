@@ -1,5 +1,6 @@
 //! Pipeline observability end to end: `pinpointd --demo` flies the simulated descent and its
-//! `/metrics` carries per-stage latency histograms (state, flow, dem_ingest, fusion, hazard)
+//! `/metrics` carries per-stage latency histograms (state, flow, dem_lidar, dem_camera, fusion,
+//! hazard)
 //! with counts, the frame-to-state latency, the stage deadlines and their miss counters, the
 //! per-sensor queue depths and drops, and the snapshot age.
 
@@ -14,7 +15,14 @@ const SENSORS: [&str; 10] = [
     "imu0", "doppler0", "alt0", "star0", "sun0", "nav0", "lidar0", "stripe0", "stripe1", "cam0",
 ];
 
-const STAGES: [&str; 5] = ["state", "flow", "dem_ingest", "fusion", "hazard"];
+const STAGES: [&str; 6] = [
+    "state",
+    "flow",
+    "dem_lidar",
+    "dem_camera",
+    "fusion",
+    "hazard",
+];
 
 /// The value of one sample (`name` with its labels, exactly as rendered), when present.
 fn sample(text: &str, series: &str) -> Option<f64> {

@@ -76,8 +76,10 @@ pub struct StageDeadlines {
     pub state_ms: f64,
     /// The state estimator on one camera frame (optical flow runs there).
     pub flow_ms: f64,
-    /// One LIDAR frame into the rolling DEM, or one camera frame orthorectified onto it.
-    pub dem_ingest_ms: f64,
+    /// One LIDAR frame's returns into the rolling DEM and the regional map.
+    pub dem_lidar_ms: f64,
+    /// One camera frame orthorectified onto the rolling DEM.
+    pub dem_camera_ms: f64,
     /// One DEM fusion (MRF solve) on the fusion worker.
     pub fusion_ms: f64,
     /// One hazard assessment (layers, sites, egress) after a fusion.
@@ -89,7 +91,8 @@ impl Default for StageDeadlines {
         StageDeadlines {
             state_ms: 1.0,
             flow_ms: 50.0,
-            dem_ingest_ms: 25.0,
+            dem_lidar_ms: 5.0,
+            dem_camera_ms: 25.0,
             fusion_ms: 500.0,
             hazard_ms: 1000.0,
         }
@@ -101,7 +104,8 @@ impl StageDeadlines {
         for (name, v) in [
             ("state_ms", self.state_ms),
             ("flow_ms", self.flow_ms),
-            ("dem_ingest_ms", self.dem_ingest_ms),
+            ("dem_lidar_ms", self.dem_lidar_ms),
+            ("dem_camera_ms", self.dem_camera_ms),
             ("fusion_ms", self.fusion_ms),
             ("hazard_ms", self.hazard_ms),
         ] {

@@ -14,7 +14,7 @@
 //! Every stage is timed into [`Telemetry`] (`pinpoint_stage_seconds{stage}` on `/metrics`,
 //! with a miss counted when a run exceeds its `[pipeline.deadlines]` entry): the estimator per
 //! frame (`state`; `flow` for camera frames, where optical flow runs), the rolling DEM's intake
-//! (`dem_ingest`), the fusion and the hazard assessment (timed on the worker, recorded when
+//! (`dem_lidar`, `dem_camera`), the fusion and the hazard assessment (timed on the worker, recorded when
 //! collected), and the frame-to-state latency from ingest acceptance.
 
 use std::sync::Arc;

@@ -196,7 +196,7 @@ impl TerrainStage {
                     if added.accepted > 0 {
                         self.dem_dirty = true;
                     }
-                    self.telemetry.record(Stage::DemIngest, start.elapsed());
+                    self.telemetry.record(Stage::DemLidar, start.elapsed());
                 }
                 Err(reason) => {
                     self.lidar_frames_unplaced += 1;
@@ -219,7 +219,7 @@ impl TerrainStage {
                         }
                         Err(e) => self.camera_unplaced(e.to_string()),
                     }
-                    self.telemetry.record(Stage::DemIngest, start.elapsed());
+                    self.telemetry.record(Stage::DemCamera, start.elapsed());
                 }
                 Err(reason) => self.camera_unplaced(reason.reason),
             },

@@ -119,8 +119,10 @@ pub enum Stage {
     State,
     /// `StateEstimator::process` on a camera frame (optical flow runs there).
     Flow,
-    /// A LIDAR frame into the rolling DEM, or a camera frame orthorectified onto it.
-    DemIngest,
+    /// A LIDAR frame's returns into the rolling DEM and the regional map.
+    DemLidar,
+    /// A camera frame orthorectified onto the rolling DEM.
+    DemCamera,
     /// One MRF fusion on the fusion worker.
     Fusion,
     /// One hazard assessment after a fusion.
@@ -128,10 +130,11 @@ pub enum Stage {
 }
 
 impl Stage {
-    pub const ALL: [Stage; 5] = [
+    pub const ALL: [Stage; 6] = [
         Stage::State,
         Stage::Flow,
-        Stage::DemIngest,
+        Stage::DemLidar,
+        Stage::DemCamera,
         Stage::Fusion,
         Stage::Hazard,
     ];
@@ -140,7 +143,8 @@ impl Stage {
         match self {
             Stage::State => "state",
             Stage::Flow => "flow",
-            Stage::DemIngest => "dem_ingest",
+            Stage::DemLidar => "dem_lidar",
+            Stage::DemCamera => "dem_camera",
             Stage::Fusion => "fusion",
             Stage::Hazard => "hazard",
         }
@@ -161,7 +165,7 @@ struct StageMetric {
 #[derive(Debug)]
 pub struct Telemetry {
     started: Instant,
-    stages: [StageMetric; 5],
+    stages: [StageMetric; 6],
     frame_to_state: Histogram,
     frame_to_site: Histogram,
     queues: OnceLock<Arc<FrameQueues>>,
@@ -179,7 +183,8 @@ impl Telemetry {
             let ms = match stage {
                 Stage::State => deadlines.state_ms,
                 Stage::Flow => deadlines.flow_ms,
-                Stage::DemIngest => deadlines.dem_ingest_ms,
+                Stage::DemLidar => deadlines.dem_lidar_ms,
+                Stage::DemCamera => deadlines.dem_camera_ms,
                 Stage::Fusion => deadlines.fusion_ms,
                 Stage::Hazard => deadlines.hazard_ms,
             };
@@ -200,11 +205,12 @@ impl Telemetry {
     }
 
     fn stage(&self, stage: Stage) -> &StageMetric {
-        let [state, flow, dem_ingest, fusion, hazard] = &self.stages;
+        let [state, flow, dem_lidar, dem_camera, fusion, hazard] = &self.stages;
         match stage {
             Stage::State => state,
             Stage::Flow => flow,
-            Stage::DemIngest => dem_ingest,
+            Stage::DemLidar => dem_lidar,
+            Stage::DemCamera => dem_camera,
             Stage::Fusion => fusion,
             Stage::Hazard => hazard,
         }
@@ -281,7 +287,7 @@ impl Telemetry {
             name,
             "histogram",
             "Wall time of one run of a pipeline stage: state (estimator, non-camera frame), flow \
-             (estimator, camera frame), dem_ingest (LIDAR or camera frame into the rolling DEM), \
+             (estimator, camera frame), dem_lidar (a LIDAR frame's returns into the rolling DEM and the regional map), dem_camera (a camera frame orthorectified onto the rolling DEM), \
              fusion (MRF solve), hazard (assessment).",
         );
         for stage in Stage::ALL {
