@@ -1,6 +1,7 @@
 //! The gRPC `Perception` service.
 
 use std::pin::Pin;
+use std::sync::Arc;
 use std::time::Duration;
 
 use futures::Stream;
@@ -10,16 +11,24 @@ use pinpoint_proto::convert::outputs;
 use pinpoint_proto::v1;
 use pinpoint_proto::v1::perception_server::Perception;
 
+use super::answers::{EgressError, SiteAnswers};
 use super::{ApiState, shutdown_started};
 
 #[derive(Debug, Clone)]
 pub struct PerceptionService {
     state: ApiState,
+    /// The site answers, converted once per assessment.
+    answers: Arc<SiteAnswers>,
 }
 
 impl PerceptionService {
     pub fn new(state: ApiState) -> Self {
-        PerceptionService { state }
+        Self::with_answers(state, Arc::new(SiteAnswers::new()))
+    }
+
+    /// A service sharing `answers` (e.g. with the HTTP API's).
+    pub fn with_answers(state: ApiState, answers: Arc<SiteAnswers>) -> Self {
+        PerceptionService { state, answers }
     }
 }
 
@@ -96,8 +105,8 @@ impl Perception for PerceptionService {
     ) -> Result<Response<v1::LandingSites>, Status> {
         let top_k = request.into_inner().top_k.max(1) as usize;
         let s = self.state.snapshot();
-        let h = super::sites(&s).map_err(Status::unavailable)?;
-        Ok(Response::new(super::landing_sites_wire(&h, top_k)))
+        let sites = self.answers.sites(&s).map_err(Status::unavailable)?;
+        Ok(Response::new(sites.top(top_k)))
     }
 
     async fn get_egress_path(
@@ -106,20 +115,16 @@ impl Perception for PerceptionService {
     ) -> Result<Response<v1::EgressPath>, Status> {
         let rank = request.into_inner().site_rank as usize;
         let s = self.state.snapshot();
-        let h = super::sites(&s).map_err(Status::unavailable)?;
-        let sites = &h.assessment.selection.sites;
-        let site = sites.get(rank).ok_or_else(|| {
-            Status::not_found(format!(
-                "site_rank {rank}: there are {} ranked sites (0 is the best)",
-                sites.len()
-            ))
-        })?;
-        let path = outputs::egress_path(site, &h.assessment.layers).ok_or_else(|| {
-            Status::unavailable(
+        let sites = self.answers.sites(&s).map_err(Status::unavailable)?;
+        match sites.egress_path(rank) {
+            Ok(path) => Ok(Response::new(path)),
+            Err(EgressError::NoSuchRank { sites }) => Err(Status::not_found(format!(
+                "site_rank {rank}: there are {sites} ranked sites (0 is the best)"
+            ))),
+            Err(EgressError::NotPlanned) => Err(Status::unavailable(
                 "the egress check is off (hazard.egress_m = 0): no path was planned",
-            )
-        })?;
-        Ok(Response::new(path))
+            )),
+        }
     }
 
     type WatchStateStream = WatchStream<v1::LanderState>;
@@ -154,19 +159,22 @@ impl Perception for PerceptionService {
         let top_k = req.top_k.max(1) as usize;
         let rx = self.state.snapshots.clone();
         let shutdown = self.state.shutdown.clone();
+        let answers = self.answers.clone();
         // One message per new assessment (by its DEM time), at most max_rate_hz.
-        let stream = futures::stream::unfold((rx, None::<u64>), move |(mut rx, last)| async move {
-            loop {
-                let answer = {
-                    let s = rx.borrow_and_update().clone();
-                    super::sites(&s).ok().filter(|h| Some(h.t_ns) != last)
-                };
-                if let Some(h) = answer {
-                    let msg = super::landing_sites_wire(&h, top_k);
-                    return Some((Ok(msg), (rx, Some(h.t_ns))));
+        let stream = futures::stream::unfold((rx, None::<u64>), move |(mut rx, last)| {
+            let answers = answers.clone();
+            async move {
+                loop {
+                    let answer = {
+                        let s = rx.borrow_and_update().clone();
+                        answers.sites(&s).ok().filter(|a| Some(a.t_ns()) != last)
+                    };
+                    if let Some(a) = answer {
+                        return Some((Ok(a.top(top_k)), (rx, Some(a.t_ns()))));
+                    }
+                    rx.changed().await.ok()?;
+                    tokio::time::sleep(interval).await;
                 }
-                rx.changed().await.ok()?;
-                tokio::time::sleep(interval).await;
             }
         });
         let stream = futures::StreamExt::take_until(stream, shutdown_started(shutdown));

@@ -4,33 +4,43 @@
 
 use std::collections::HashMap;
 use std::convert::Infallible;
+use std::sync::Arc;
 use std::time::Duration;
 
-use axum::Json;
 use axum::Router;
 use axum::extract::{Query, State};
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
+use axum::{Extension, Json};
 use futures::Stream;
 use serde_json::{Value, json};
 
 use pinpoint_proto::convert::outputs;
 use pinpoint_proto::{json as pjson, v1};
 
+use super::answers::{EgressError, SiteAnswers};
 use super::{ApiState, dashboard, exports, shutdown_started};
 
 /// Most `state` events per second on `/api/v1/events`.
 const EVENTS_MAX_RATE_HZ: f64 = 10.0;
 
 pub fn router(state: ApiState) -> Router {
+    router_with_answers(state, Arc::new(SiteAnswers::new()))
+}
+
+/// [`router`], sharing the site answers `answers` (e.g. with the gRPC service's).
+pub fn router_with_answers(state: ApiState, answers: Arc<SiteAnswers>) -> Router {
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/api/v1/state", get(get_state))
-        .route("/api/v1/site", get(get_site))
-        .route("/api/v1/egress", get(get_egress))
+        .route(
+            "/api/v1/site",
+            get(get_site).layer(Extension(answers.clone())),
+        )
+        .route("/api/v1/egress", get(get_egress).layer(Extension(answers)))
         .route("/api/v1/hazard", get(get_hazard))
         .route("/api/v1/dem", get(get_dem))
         .route("/api/v1/dem.tif", get(exports::dem_tif))
@@ -96,17 +106,29 @@ async fn get_stats(State(s): State<ApiState>) -> Response {
     proto_json("pinpoint.v1.Stats", &s.stats())
 }
 
-async fn get_site(State(s): State<ApiState>, Query(q): Query<HashMap<String, String>>) -> Response {
+/// The best `top_k` (1 by default) sites, as GetLandingSite; the JSON body is serialized once
+/// per assessment and `top_k` ([`SiteAnswers`]).
+async fn get_site(
+    State(s): State<ApiState>,
+    Extension(answers): Extension<Arc<SiteAnswers>>,
+    Query(q): Query<HashMap<String, String>>,
+) -> Response {
     let top_k = match parse_u32(&q, "top_k") {
         Ok(k) => k.unwrap_or(1).max(1) as usize,
         Err(r) => return r,
     };
     let snap = s.snapshot();
-    match super::sites(&snap) {
-        Ok(h) => proto_json(
-            "pinpoint.v1.LandingSites",
-            &super::landing_sites_wire(&h, top_k),
-        ),
+    match answers.sites(&snap).map(|a| a.top_json(top_k)) {
+        // The response `Json` would give: the same body and content type.
+        Ok(Ok(body)) => (
+            [(
+                header::CONTENT_TYPE,
+                HeaderValue::from_static("application/json"),
+            )],
+            body,
+        )
+            .into_response(),
+        Ok(Err(e)) => error(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()),
         Err(reason) => error(StatusCode::SERVICE_UNAVAILABLE, "unavailable", reason),
     }
 }
@@ -114,6 +136,7 @@ async fn get_site(State(s): State<ApiState>, Query(q): Query<HashMap<String, Str
 /// The egress path of the site of rank `rank` (0, the best, by default), as GetEgressPath.
 async fn get_egress(
     State(s): State<ApiState>,
+    Extension(answers): Extension<Arc<SiteAnswers>>,
     Query(q): Query<HashMap<String, String>>,
 ) -> Response {
     if let Some(bad) = q.keys().find(|k| k.as_str() != "rank") {
@@ -128,24 +151,18 @@ async fn get_egress(
         Err(r) => return r,
     };
     let snap = s.snapshot();
-    let h = match super::sites(&snap) {
-        Ok(h) => h,
+    let sites = match answers.sites(&snap) {
+        Ok(a) => a,
         Err(reason) => return error(StatusCode::SERVICE_UNAVAILABLE, "unavailable", reason),
     };
-    let sites = &h.assessment.selection.sites;
-    let Some(site) = sites.get(rank) else {
-        return error(
+    match sites.egress_path(rank) {
+        Ok(path) => proto_json("pinpoint.v1.EgressPath", &path),
+        Err(EgressError::NoSuchRank { sites }) => error(
             StatusCode::NOT_FOUND,
             "not_found",
-            format!(
-                "rank {rank}: there are {} ranked sites (0 is the best)",
-                sites.len()
-            ),
-        );
-    };
-    match outputs::egress_path(site, &h.assessment.layers) {
-        Some(path) => proto_json("pinpoint.v1.EgressPath", &path),
-        None => error(
+            format!("rank {rank}: there are {sites} ranked sites (0 is the best)"),
+        ),
+        Err(EgressError::NotPlanned) => error(
             StatusCode::SERVICE_UNAVAILABLE,
             "unavailable",
             "the egress check is off (hazard.egress_m = 0): no path was planned",

@@ -1,8 +1,10 @@
 //! The query side: gRPC `Perception` ([`grpc`]), HTTP JSON + SSE ([`http`]) and Prometheus
 //! text ([`metrics`]); and the push outputs, the iceoryx2 state topic ([`shm_state`]) and
 //! sites topic ([`shm_sites`]). Every handler reads the newest snapshot or copies the ingest
-//! counters; none waits on the pipeline.
+//! counters; none waits on the pipeline. The site answers are converted once per assessment
+//! and shared ([`answers`]).
 
+pub mod answers;
 pub mod dashboard;
 pub mod exports;
 pub mod grpc;
@@ -114,18 +116,26 @@ pub fn landing_sites_wire(h: &HazardSnapshot, top_k: usize) -> pinpoint_proto::v
 /// The newest assessment when it has at least one site; otherwise why there is none.
 pub fn sites(s: &Snapshot) -> Result<Arc<HazardSnapshot>, String> {
     let h = s.hazard.as_ref().map_err(|u| u.reason.clone())?;
-    if h.assessment.selection.sites.is_empty() {
-        let reasons = &h.assessment.selection.reasons;
-        return Err(format!(
-            "no feasible landing site on the newest DEM: {}",
-            if reasons.is_empty() {
-                "no reason recorded".to_owned()
-            } else {
-                reasons.join("; ")
-            }
-        ));
+    match no_site_reason(h) {
+        Some(reason) => Err(reason),
+        None => Ok(h.clone()),
     }
-    Ok(h.clone())
+}
+
+/// Why an assessment has no site (None when it has at least one).
+pub fn no_site_reason(h: &HazardSnapshot) -> Option<String> {
+    if !h.assessment.selection.sites.is_empty() {
+        return None;
+    }
+    let reasons = &h.assessment.selection.reasons;
+    Some(format!(
+        "no feasible landing site on the newest DEM: {}",
+        if reasons.is_empty() {
+            "no reason recorded".to_owned()
+        } else {
+            reasons.join("; ")
+        }
+    ))
 }
 
 /// What every handler may read.
