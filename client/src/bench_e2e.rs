@@ -608,10 +608,23 @@ async fn load_run(spec: &RunSpec<'_>, factor: f64) -> Result<Value, String> {
         .map(|(_, mb)| *mb)
         .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))));
     let end = samples.last().map(|(_, mb)| *mb);
-    let growth_pct = match (warm, after_max) {
+    let pct = |w: Option<f64>, m: Option<f64>| match (w, m) {
         (Some(w), Some(m)) if w > 0.0 => Some((m - w) / w * 100.0),
         _ => None,
     };
+    let growth_pct = pct(warm, after_max);
+    let end_growth_pct = pct(warm, end);
+    // The series every 5 s (each the largest sample of its 5 s), to tell a plateau from growth.
+    let mut every_5s: Vec<f64> = Vec::new();
+    for (t, mb) in &samples {
+        let slot = (*t / 5.0) as usize;
+        if every_5s.len() <= slot {
+            every_5s.resize(slot + 1, 0.0);
+        }
+        if let Some(v) = every_5s.get_mut(slot) {
+            *v = v.max(*mb);
+        }
+    }
     let dem_lidar = buckets(&metrics, "pinpoint_stage_seconds", "stage=\"dem_lidar\"");
     let misses: u64 = metrics
         .lines()
@@ -634,6 +647,8 @@ async fn load_run(spec: &RunSpec<'_>, factor: f64) -> Result<Value, String> {
         "rss_max_after_warmup_mb": after_max,
         "rss_end_mb": end,
         "rss_growth_after_warmup_pct": growth_pct,
+        "rss_end_growth_pct": end_growth_pct,
+        "rss_max_mb_per_5s": every_5s,
         "rss_samples": samples.len(),
     }))
 }
@@ -754,7 +769,7 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
             "Throughput: accepted frames (GetStats) / feed wall time at fast pace; MB/s uses the scenario's mean protobuf-encoded frame size (the stats count no bytes; the shm layout differs).",
             "Site queries: N tasks sharing one gRPC channel, together at query_rate_hz, from the first site until the feed ends; every answer timed.",
             "The load run flies the flash LIDAR at 128 x 128 (16384 returns a frame; the demo's is 64 x 64): lidar_16k_to_dem_p99_ms is its dem_lidar p99 (stripe frames of 121 returns are in the same histogram).",
-            "peak_rss_mb = VmHWM of the nominal runs' pinpointd. The load run samples VmRSS every 0.5 s; growth = (max after warm-up - value at warm-up) / value at warm-up, warm-up = the first quarter of the run.",
+            "peak_rss_mb = VmHWM of the nominal runs' pinpointd. The load run samples VmRSS every 0.5 s; growth = (max after warm-up - value at warm-up) / value at warm-up, end growth the same with the last sample, warm-up = the first quarter of the run; rss_max_mb_per_5s is the series.",
             "The simulated acquisition runs in this process on the same 2 cores as pinpointd and the query clients."
         ],
     }))

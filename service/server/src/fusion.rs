@@ -127,6 +127,7 @@ impl FusionWorker {
         let handle = std::thread::Builder::new()
             .name("dem-fusion".into())
             .spawn(move || {
+                crate::threads::set_own_nice(crate::threads::FUSION_NICE);
                 // The newest regional map, kept for the egress of later fusions.
                 let mut regional_map: Option<FusedDem> = None;
                 while let Ok(job) = job_rx.recv() {

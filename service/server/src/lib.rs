@@ -20,3 +20,4 @@ pub mod record;
 pub mod server;
 pub mod snapshot;
 pub mod terrain_stage;
+pub mod threads;

@@ -263,7 +263,10 @@ impl Pipeline {
             let shared = shared.clone();
             std::thread::Builder::new()
                 .name("terrain".into())
-                .spawn(move || run_terrain(terrain, terrain_rx, &shared))?
+                .spawn(move || {
+                    crate::threads::set_own_nice(crate::threads::TERRAIN_NICE);
+                    run_terrain(terrain, terrain_rx, &shared)
+                })?
         };
         let handle = std::thread::Builder::new()
             .name("pipeline".into())
