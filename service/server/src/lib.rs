@@ -13,6 +13,7 @@
 pub mod api;
 pub mod config;
 pub mod demo;
+pub mod flow_worker;
 pub mod fusion;
 pub mod ingest;
 pub mod pipeline;

@@ -27,6 +27,7 @@ use tokio::sync::watch;
 use nalgebra::Isometry3;
 
 use pinpoint_core::frame::{Frame, Payload};
+use pinpoint_core::state::flow::FlowConfig;
 use pinpoint_core::state::{StateEstimator, Unavailable};
 use pinpoint_core::terrain::rolling::{PriorDem, RollingError};
 
@@ -34,6 +35,7 @@ use crate::api::metrics::{Stage, Telemetry};
 use crate::api::shm_sites::ShmSitesPublisher;
 use crate::api::shm_state::ShmStatePublisher;
 use crate::config::{Config, ConfigError};
+use crate::flow_worker::{FlowJob, FlowWorker};
 use crate::ingest::Ingestor;
 use crate::snapshot::Snapshot;
 use crate::terrain_stage::{TerrainStage, TerrainView};
@@ -47,10 +49,13 @@ pub struct Stages {
     terrain: TerrainStage,
 }
 
-/// The pipeline thread's own stage: the state estimator, timed.
+/// The pipeline thread's own stage: the state estimator, timed, and (once started) the
+/// optical-flow worker its camera frames are tracked on.
 #[derive(Debug)]
 struct StateHalf {
     estimator: StateEstimator,
+    flow_config: FlowConfig,
+    flow_worker: Option<FlowWorker>,
     frames_processed: u64,
     telemetry: Arc<Telemetry>,
 }
@@ -63,6 +68,8 @@ impl Stages {
             state: StateHalf {
                 estimator: StateEstimator::new(config.estimator_config(), config.sensor_specs())
                     .map_err(|e| ConfigError::State(e.to_string()))?,
+                flow_config: config.estimator_config().flow,
+                flow_worker: None,
                 frames_processed: 0,
                 telemetry,
             },
@@ -126,20 +133,63 @@ impl StateHalf {
     ) -> Option<Result<Isometry3<f64>, Unavailable>> {
         self.frames_processed += 1;
         let start = Instant::now();
-        self.estimator.process(frame);
-        let done = Instant::now();
-        let stage = if matches!(frame.payload, Payload::Camera(_)) {
-            Stage::Flow
-        } else {
-            Stage::State
-        };
-        self.telemetry.record(stage, done - start);
-        if let Some(at) = accepted_at {
-            self.telemetry
-                .frame_to_state(done.saturating_duration_since(at));
+        match (&self.flow_worker, &frame.payload) {
+            (Some(worker), Payload::Camera(image)) => {
+                // Tracked on the worker; timed and applied in `apply_flow`.
+                if let Some(request) = self.estimator.defer_camera(frame) {
+                    let job = FlowJob {
+                        request,
+                        image: image.clone(),
+                        accepted_at,
+                    };
+                    if !worker.submit(job) {
+                        tracing::error!("the optical-flow thread has stopped; flow runs inline");
+                        self.flow_worker = None;
+                    }
+                }
+            }
+            _ => {
+                self.estimator.process(frame);
+                let done = Instant::now();
+                let stage = if matches!(frame.payload, Payload::Camera(_)) {
+                    Stage::Flow
+                } else {
+                    Stage::State
+                };
+                self.telemetry.record(stage, done - start);
+                if let Some(at) = accepted_at {
+                    self.telemetry
+                        .frame_to_state(done.saturating_duration_since(at));
+                }
+            }
         }
         matches!(frame.payload, Payload::Lidar(_) | Payload::Camera(_))
             .then(|| self.estimator.pose_body_to_map())
+    }
+
+    /// Starts the optical-flow worker (see [`crate::flow_worker`]); on failure flow stays
+    /// inline.
+    fn start_flow_worker(&mut self) {
+        match FlowWorker::start(self.flow_config.clone()) {
+            Ok(w) => self.flow_worker = Some(w),
+            Err(e) => {
+                tracing::error!("cannot start the optical-flow thread ({e}); flow runs inline")
+            }
+        }
+    }
+
+    /// Applies every tracked frame the worker has handed back. True when one was.
+    fn apply_flow(&mut self) -> bool {
+        let mut applied = false;
+        while let Some(done) = self.flow_worker.as_ref().and_then(FlowWorker::try_result) {
+            self.estimator.finish_camera(&done.request, done.outcome);
+            self.telemetry.record(Stage::Flow, done.took);
+            if let Some(at) = done.accepted_at {
+                self.telemetry.frame_to_state(at.elapsed());
+            }
+            applied = true;
+        }
+        applied
     }
 
     /// The next snapshot with the terrain stage's `view`.
@@ -253,6 +303,9 @@ impl Pipeline {
         stages.telemetry().attach_queues(ingestor.shared_queues());
         let Stages { mut state, terrain } = stages;
         let mission_clock = terrain.mission_clock();
+        if !mission_clock {
+            state.start_flow_worker();
+        }
         let shared = Arc::new(SharedView {
             view: std::sync::Mutex::new(terrain.view(&snapshots.borrow().dem)),
             changed: AtomicBool::new(false),
@@ -308,6 +361,7 @@ impl Pipeline {
                         out.serve_new_subscribers();
                     }
                     pending |= !frames.is_empty();
+                    pending |= state.apply_flow();
                     for (frame, accepted_at) in frames {
                         let pose = state.estimate(&frame, Some(accepted_at));
                         // Other frames only matter to the terrain stage for the mission clock.
@@ -335,6 +389,7 @@ impl Pipeline {
                             tracing::error!("the terrain thread has stopped");
                         }
                     }
+                    pending |= state.apply_flow();
                     pending |= shared.changed.swap(false, Ordering::Acquire);
                     if pending && last_publish.elapsed() >= min_interval {
                         let previous = snapshots.borrow().clone();

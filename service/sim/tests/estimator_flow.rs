@@ -405,3 +405,73 @@ fn flow_disabled_in_the_config_is_unavailable_with_the_reason() {
     let (err, _) = filter_velocity_error(&state, &sim);
     assert!(err < 0.02, "filter velocity error {err} m/s");
 }
+
+/// The flow tracked off the estimator (as pinpointd's optical-flow thread does): each camera
+/// frame taken by `defer_camera`, tracked on a separate `FlowStage`, and its outcome applied
+/// by `finish_camera` only after the next few frames (IMU frames among them) have been
+/// processed. Without Doppler the filter's velocity still comes from the flow and stays
+/// within the flow's target.
+#[test]
+fn flow_applied_late_from_another_stage_still_carries_the_velocity() {
+    use pinpoint_core::state::flow::FlowStage;
+    /// Frames processed between a camera frame and its flow being applied (~15 ms of frames).
+    const LATE_FRAMES: usize = 4;
+    let (sim, mut estimator) = setup(EstimatorConfig::default());
+    let mut worker = FlowStage::new(FlowConfig::default());
+    let mut pending: Option<(usize, pinpoint_core::state::FlowRequest, _)> = None;
+    let (mut worst_rel, mut n, mut applied) = (0.0_f64, 0usize, 0usize);
+    for (i, frame) in demo_frames()
+        .iter()
+        .filter(|f| !matches!(f.payload, Payload::Doppler(_)))
+        .enumerate()
+    {
+        if let Some((at, request, outcome)) = pending.take() {
+            if i >= at + LATE_FRAMES {
+                estimator.finish_camera(&request, outcome);
+                applied += 1;
+            } else {
+                pending = Some((at, request, outcome));
+            }
+        }
+        match &frame.payload {
+            Payload::Camera(image) => {
+                let request = estimator.defer_camera(frame).unwrap();
+                let outcome = worker.process(
+                    request.t_ns,
+                    &request.sensor,
+                    image,
+                    request.body_to_map.as_ref(),
+                    request.height,
+                    &request.down_map,
+                );
+                assert!(pending.is_none(), "a camera frame every second");
+                pending = Some((i, request, outcome));
+            }
+            _ => assert!(estimator.defer_camera(frame).is_none()),
+        }
+        if frame.header.t_ns < COMPARE_FROM_S * S {
+            continue;
+        }
+        let state = estimator.state();
+        let (err, speed) = filter_velocity_error(&state, &sim);
+        if speed >= 1.0 {
+            worst_rel = worst_rel.max(err / speed);
+        }
+        n += 1;
+    }
+    println!(
+        "flow applied {LATE_FRAMES} frames late, no Doppler, {n} states, {applied} pairs: max {:.2} % of the speed above 1 m/s",
+        100.0 * worst_rel
+    );
+    assert!(applied > 10, "{applied} flow outcomes applied");
+    assert!(
+        worst_rel < 0.02,
+        "filter velocity off by {worst_rel} of the speed"
+    );
+    let state = estimator.state();
+    assert!(
+        state.flow_velocity_map_m_s.is_ok(),
+        "{:?}",
+        state.flow_velocity_map_m_s
+    );
+}

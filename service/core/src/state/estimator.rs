@@ -168,6 +168,22 @@ struct StaticCheck {
 }
 
 /// The stage: filters, the newest derived measurements, and sensor findings.
+/// What a camera frame's optical flow needs from the estimator at the frame (see
+/// [`StateEstimator::defer_camera`]): the arguments of [`FlowStage::process`] besides the image,
+/// and what applying its outcome needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlowRequest {
+    pub t_ns: u64,
+    pub sensor: SensorId,
+    /// The attitude at the frame (None: the attitude filter has none yet).
+    pub body_to_map: Option<nalgebra::UnitQuaternion<f64>>,
+    /// The camera's height above the ground and its sigma, m (None: unknown).
+    pub height: Option<(f64, f64)>,
+    pub down_map: Vector3<f64>,
+    /// The camera's offset from the body origin, body frame, m.
+    pub camera_offset_body_m: Vector3<f64>,
+}
+
 #[derive(Debug, Clone)]
 pub struct StateEstimator {
     config: EstimatorConfig,
@@ -257,6 +273,11 @@ impl StateEstimator {
             Payload::Lidar(scan) => self.lidar(t, id, scan),
             Payload::Camera(image) => self.camera(t, id, image),
         };
+        self.record_finding(id, t, finding);
+    }
+
+    /// Keeps (or clears) what a sensor's newest frame said about its health.
+    fn record_finding(&mut self, id: &SensorId, t: u64, finding: Option<(HealthStatus, String)>) {
         match finding {
             Some((status, reason)) => {
                 self.findings.insert(
@@ -272,6 +293,31 @@ impl StateEstimator {
                 self.findings.remove(id);
             }
         }
+    }
+
+    /// Takes a camera frame whose optical flow runs elsewhere (a worker thread, so that the
+    /// tracking does not hold up the frames behind it): the frame is counted as for
+    /// [`StateEstimator::process`] and the request for [`FlowStage::process`] is returned; hand
+    /// the outcome to [`StateEstimator::finish_camera`]. None for a frame that is not a camera
+    /// frame (it is processed as usual).
+    pub fn defer_camera(&mut self, frame: &Frame) -> Option<FlowRequest> {
+        let Payload::Camera(image) = &frame.payload else {
+            self.process(frame);
+            return None;
+        };
+        self.latest.update(frame);
+        Some(self.flow_request(frame.header.t_ns, &frame.header.sensor_id, image))
+    }
+
+    /// Applies the optical flow of a camera frame taken by [`StateEstimator::defer_camera`]:
+    /// the velocity updates the filter (carried from the frame to the filter's newest IMU time
+    /// by the acceleration), the time to contact and the camera's health are set.
+    pub fn finish_camera(&mut self, request: &FlowRequest, outcome: FlowOutcome) {
+        if let FlowOutcome::Tracked(fix) = &outcome {
+            self.flow.set_latest((**fix).clone());
+        }
+        let finding = self.apply_flow(request, outcome);
+        self.record_finding(&request.sensor, request.t_ns, finding);
     }
 
     fn imu(&mut self, t: u64, sample: &ImuSample) -> Option<(HealthStatus, String)> {
@@ -445,6 +491,20 @@ impl StateEstimator {
         id: &SensorId,
         image: &CameraImage,
     ) -> Option<(HealthStatus, String)> {
+        let request = self.flow_request(t, id, image);
+        let outcome = self.flow.process(
+            t,
+            id,
+            image,
+            request.body_to_map.as_ref(),
+            request.height,
+            &request.down_map,
+        );
+        self.apply_flow(&request, outcome)
+    }
+
+    /// What the flow of a camera frame at `t` needs from the filters at that frame.
+    fn flow_request(&self, t: u64, id: &SensorId, image: &CameraImage) -> FlowRequest {
         let q = self.attitude.attitude();
         let down = self.down_map();
         // The camera's own height: the altimeter's height carried to this frame, less the
@@ -456,7 +516,24 @@ impl StateEstimator {
             }
             _ => None,
         };
-        let fix = match self.flow.process(t, id, image, q.as_ref(), height, &down) {
+        FlowRequest {
+            t_ns: t,
+            sensor: id.clone(),
+            body_to_map: q,
+            height,
+            down_map: down,
+            camera_offset_body_m: image.extrinsics.translation.vector,
+        }
+    }
+
+    /// The flow's outcome into the filter (see [`StateEstimator::camera`]).
+    fn apply_flow(
+        &mut self,
+        request: &FlowRequest,
+        outcome: FlowOutcome,
+    ) -> Option<(HealthStatus, String)> {
+        let down = request.down_map;
+        let fix = match outcome {
             FlowOutcome::Disabled | FlowOutcome::Started(_) => return None,
             FlowOutcome::Unusable(reason) => return Some((HealthStatus::Degraded, reason)),
             FlowOutcome::Tracked(fix) => *fix,
@@ -473,9 +550,10 @@ impl StateEstimator {
                     .into(),
             ));
         }
-        let (Some(q), Some((_, imu))) = (q, &self.last_imu) else {
+        let (Some(q), Some((imu_t, imu))) = (self.attitude.attitude(), &self.last_imu) else {
             return None;
         };
+        let imu_t = *imu_t;
         let rate = self
             .attitude
             .corrected_rate_rad_s(&imu.angular_rate_body_rad_s)
@@ -485,14 +563,17 @@ impl StateEstimator {
         let acceleration = gravity::gravity_map_m_s2(&position)
             .map(|g| q * (imu.specific_force_body_m_s2 - bias) + g)
             .unwrap_or_else(|_| Vector3::zeros());
-        let velocity_map = flow::body_velocity_at_end(
+        let at_frame = flow::body_velocity_at_end(
             &motion.velocity_map_m_s,
             &q,
             &rate,
-            &image.extrinsics.translation.vector,
+            &request.camera_offset_body_m,
             &acceleration,
             fix.dt_s,
         );
+        // Applied after the frame (flow run off-thread): carried to the newest IMU time.
+        let late_s = imu_t.saturating_sub(request.t_ns) as f64 * 1e-9;
+        let velocity_map = at_frame + acceleration * late_s;
         // The flow's time to contact divides by the pair's mean descent rate; under braking
         // that trails the rate at the frame by half the interval's acceleration.
         let mean_down = motion.velocity_map_m_s.dot(&down);

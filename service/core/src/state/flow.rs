@@ -126,6 +126,12 @@ impl FlowStage {
         self.latest.as_ref()
     }
 
+    /// Replaces the newest pair's result (a pair tracked by another stage: see
+    /// `StateEstimator::finish_camera`).
+    pub fn set_latest(&mut self, fix: FlowFix) {
+        self.latest = Some(fix);
+    }
+
     /// Records the newest pair's time to contact at its second frame (see
     /// [`FlowFix::time_to_contact_at_frame`]).
     pub fn set_time_to_contact_at_frame(&mut self, value: Result<(f64, f64), String>) {

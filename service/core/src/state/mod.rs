@@ -34,7 +34,7 @@ pub(crate) fn test_gaussian(rng: &mut rand_chacha::ChaCha8Rng, sigma: f64) -> f6
     sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
-pub use estimator::{EstimatorConfig, EstimatorConfigError, StateEstimator};
+pub use estimator::{EstimatorConfig, EstimatorConfigError, FlowRequest, StateEstimator};
 pub use lander::{
     AttitudeEstimate, Estimate, HealthStatus, LanderState, ScalarEstimate, SensorHealth,
     SlopeEstimate, Unavailable, VectorEstimate,
