@@ -682,18 +682,8 @@ fn get<'a>(v: &'a Value, path: &[&str]) -> &'a Value {
         .unwrap_or(&Value::Null)
 }
 
-/// Runs both transports and the load run; one JSON object.
-pub async fn run(args: &E2eArgs) -> Result<Value, String> {
-    let bin = match &args.pinpointd {
-        Some(p) => p.clone(),
-        None => default_pinpointd()?,
-    };
-    if !bin.exists() {
-        return Err(format!(
-            "{} not found (build it: cargo build --release -p pinpoint-service, or pass --pinpointd)",
-            bin.display()
-        ));
-    }
+/// Checks the arguments (a bad one is a usage error).
+pub fn check(args: &E2eArgs) -> Result<(), String> {
     if !(args.query_rate_hz.is_finite() && args.query_rate_hz > 0.0) {
         return Err(format!(
             "--query-rate-hz must be a positive number, got {}",
@@ -706,6 +696,29 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
             args.load_factor
         ));
     }
+    if let Some(d) = args.duration_s
+        && !(d.is_finite() && d > 0.0)
+    {
+        return Err(format!(
+            "--duration-s must be a positive number of seconds, got {d}"
+        ));
+    }
+    Ok(())
+}
+
+/// Runs both transports and the load run; one JSON object.
+pub async fn run(args: &E2eArgs) -> Result<Value, String> {
+    let bin = match &args.pinpointd {
+        Some(p) => p.clone(),
+        None => default_pinpointd()?,
+    };
+    if !bin.exists() {
+        return Err(format!(
+            "{} not found (build it: cargo build --release -p pinpoint-service, or pass --pinpointd)",
+            bin.display()
+        ));
+    }
+    check(args)?;
     let config = simulate::scenario("demo", None).map_err(|e| e.to_string())?;
     let duration_s = args
         .duration_s

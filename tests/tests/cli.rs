@@ -270,3 +270,20 @@ fn scenario_files_drive_simulate_and_bad_ones_name_the_field() {
     );
     let _ = std::fs::remove_file(bad);
 }
+
+/// `bench e2e` refuses bad arguments as usage errors, and a missing pinpointd by its path,
+/// before it starts anything.
+#[test]
+fn bench_e2e_checks_its_arguments_before_starting_anything() {
+    let (code, _, err) = pinpoint(&["bench", "e2e", "--query-rate-hz", "0"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--query-rate-hz"), "{err}");
+    let (code, _, err) = pinpoint(&["bench", "e2e", "--load-factor", "-1"]);
+    assert_eq!(code, 2, "{err}");
+    let (code, _, err) = pinpoint(&["bench", "e2e", "--duration-s", "0"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--duration-s"), "{err}");
+    let (code, _, err) = pinpoint(&["bench", "e2e", "--pinpointd", "/nonexistent/pinpointd"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("/nonexistent/pinpointd not found"), "{err}");
+}

@@ -84,7 +84,7 @@ enum BenchCommand {
     /// time (per-stage p50/p99, frame-to-state, frame-to-site, iceoryx2 publish-to-accepted,
     /// GetLandingSite latency at a steady rate from concurrent clients, peak memory), as fast as
     /// possible (ingest frames/s and MB/s), and at a multiple of the nominal frame rates
-    /// (memory growth, drops). About 4 x --duration-s plus setup. Prints JSON. Build with
+    /// (memory growth, drops). About 5 x --duration-s plus setup. Prints JSON. Build with
     /// --release.
     E2e {
         /// The pinpointd binary (default: the one next to this executable).
@@ -1185,6 +1185,7 @@ async fn run(cli: Cli) -> Result<(), Failure> {
                 query_rate_hz,
                 load_factor,
             };
+            pinpoint_client::bench_e2e::check(&args).map_err(|e| fail(2, e))?;
             let figures = pinpoint_client::bench_e2e::run(&args)
                 .await
                 .map_err(|e| fail(1, e))?;
