@@ -30,6 +30,7 @@ use pinpoint_sim::{DemoConfig, DemoSim};
 use serde_json::{Value, json};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
+use crate::listening::parse_listening_line;
 use crate::simulate::{self, Pace, Sink};
 use crate::{ClientError, GrpcPublisher, PerceptionClient, ShmPublisher};
 
@@ -145,21 +146,6 @@ impl Drop for Service {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
-}
-
-/// Parses `pinpointd listening grpc=HOST:PORT http=HOST:PORT`.
-fn parse_listening_line(line: &str) -> Option<(SocketAddr, SocketAddr)> {
-    let rest = line.strip_prefix("pinpointd listening ")?;
-    let mut grpc = None;
-    let mut http = None;
-    for part in rest.split_whitespace() {
-        if let Some(a) = part.strip_prefix("grpc=") {
-            grpc = a.parse().ok();
-        } else if let Some(a) = part.strip_prefix("http=") {
-            http = a.parse().ok();
-        }
-    }
-    Some((grpc?, http?))
 }
 
 /// A plain HTTP/1.0 GET; the body as text.

@@ -22,6 +22,7 @@ pub mod fuse;
 pub mod fusion_eval;
 mod grpc;
 pub mod hazard_cmd;
+pub mod listening;
 pub mod mcap_foxglove;
 pub mod mcap_log;
 pub mod paper_tables;

@@ -185,20 +185,7 @@ impl Drop for Pinpointd {
     }
 }
 
-/// Parses `pinpointd listening grpc=HOST:PORT http=HOST:PORT`.
-pub fn parse_listening_line(line: &str) -> Option<(SocketAddr, SocketAddr)> {
-    let rest = line.strip_prefix("pinpointd listening ")?;
-    let mut grpc = None;
-    let mut http = None;
-    for part in rest.split_whitespace() {
-        if let Some(a) = part.strip_prefix("grpc=") {
-            grpc = a.parse().ok();
-        } else if let Some(a) = part.strip_prefix("http=") {
-            http = a.parse().ok();
-        }
-    }
-    Some((grpc?, http?))
-}
+pub use pinpoint_client::listening::parse_listening_line;
 
 /// The stats row of one sensor.
 pub fn sensor_stats<'a>(stats: &'a serde_json::Value, sensor_id: &str) -> &'a serde_json::Value {
