@@ -101,10 +101,24 @@ async fn demo_metrics_have_stage_histograms_deadlines_queues_and_snapshot_age() 
     let processed = must(&text, "pinpoint_frames_processed_total");
     let f2s = must(&text, "pinpoint_frame_to_state_seconds_count");
     assert!(f2s > 0.0, "frame-to-state count {f2s}");
+    // A camera frame whose optical flow is still on the worker is counted when it is back.
     assert!(
-        f2s >= processed,
+        f2s + 1.0 >= processed,
         "{f2s} frame-to-state of {processed} frames"
     );
+    // The fused maps' sites, timed from the newest frame each fusion took; the demo's frames
+    // come over iceoryx2, timed from their publish stamps.
+    let f2site = must(&text, "pinpoint_frame_to_site_seconds_count");
+    let hazards = must(&text, "pinpoint_stage_seconds_count{stage=\"hazard\"}");
+    assert!(
+        f2site >= 1.0 && f2site <= hazards,
+        "{f2site} frame-to-site of {hazards} assessments"
+    );
+    assert!(must(&text, "pinpoint_shm_ingest_seconds_count") > 0.0);
+    // The regional map is fused with the first fusion, for the 500 m egress.
+    assert!(must(&text, "pinpoint_regional_fusions_total") >= 1.0);
+    assert_eq!(must(&text, "pinpoint_regional_fusions_failed_total"), 0.0);
+    assert_eq!(must(&text, "pinpoint_terrain_frames_dropped_total"), 0.0);
 
     let capacity = must(&text, "pinpoint_queue_capacity");
     assert!(capacity >= 1.0, "capacity {capacity}");

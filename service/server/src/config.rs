@@ -889,6 +889,31 @@ mod tests {
                 .unwrap_or_else(|| panic!("accepted {text}"));
             assert!(e.to_string().contains("dem"), "{text}: {e}");
         }
+        // The regional map's keys are named as such.
+        for (text, key) in [
+            (
+                "[dem.regional]\nprior_geotiff = \"/nonexistent/orbital.tif\"\n",
+                "dem.regional.prior_geotiff",
+            ),
+            (
+                "[dem.regional]\nprior_weight = -1.0\n",
+                "dem.regional.prior_weight",
+            ),
+            (
+                "[dem.regional]\nfuse_every = 0\n",
+                "dem.regional.fuse_every",
+            ),
+            ("[dem.regional]\nrows = 1\n", "dem.regional.rows"),
+            ("[dem.regional]\ncell_size_m = 0.0\n", "dem.regional"),
+            ("[dem.regional]\nspacing = 3\n", "spacing"),
+        ] {
+            let e = Config::from_toml(text)
+                .err()
+                .unwrap_or_else(|| panic!("accepted {text}"));
+            assert!(e.to_string().contains(key), "{text}: {e}");
+        }
+        // Off, its settings are not checked.
+        assert!(Config::from_toml("[dem.regional]\nenabled = false\nfuse_every = 0\n").is_ok());
     }
 
     #[test]

@@ -523,6 +523,30 @@ pub fn render(stats: &v1::Stats, snapshot: &Snapshot) -> String {
             snapshot.dem_stats.fusions_skipped as f64,
         ),
         (
+            "pinpoint_terrain_frames_dropped_total",
+            "counter",
+            "LIDAR and camera frames the terrain thread's full inbox could not take (dropped).",
+            snapshot.dem_stats.terrain_frames_dropped as f64,
+        ),
+        (
+            "pinpoint_regional_fusions_total",
+            "counter",
+            "Fusions of the regional map (the rover egress's) completed.",
+            snapshot.dem_stats.regional_fusions_completed as f64,
+        ),
+        (
+            "pinpoint_regional_fusions_failed_total",
+            "counter",
+            "Fusions of the regional map that failed.",
+            snapshot.dem_stats.regional_fusions_failed as f64,
+        ),
+        (
+            "pinpoint_regional_fusion_last_seconds",
+            "gauge",
+            "Wall time of the newest regional map fusion's solve (NaN before the first).",
+            snapshot.dem_stats.last_regional_solve_s.unwrap_or(f64::NAN),
+        ),
+        (
             "pinpoint_dem_fusions_failed_total",
             "counter",
             "DEM fusions that failed.",
