@@ -47,19 +47,20 @@ async fn scrape(pd: &Pinpointd) -> String {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn demo_metrics_have_stage_histograms_deadlines_queues_and_snapshot_age() {
     let pd = Pinpointd::start("metrics", &["--demo"]);
-    // Until every stage has run at least once (hazard follows the first fusion).
+    // Until every stage has run at least once (hazard follows the first fusion) and a snapshot
+    // since carries the first fusion's counters (stage timings are live, the counters come
+    // with the next snapshot).
     let text = eventually(Duration::from_secs(60), "every stage timed", || async {
         let text = scrape(&pd).await;
-        STAGES
-            .iter()
-            .all(|s| {
-                sample(
-                    &text,
-                    &format!("pinpoint_stage_seconds_count{{stage=\"{s}\"}}"),
-                )
-                .is_some_and(|n| n > 0.0)
-            })
-            .then_some(text)
+        let timed = STAGES.iter().all(|s| {
+            sample(
+                &text,
+                &format!("pinpoint_stage_seconds_count{{stage=\"{s}\"}}"),
+            )
+            .is_some_and(|n| n > 0.0)
+        });
+        let counted = sample(&text, "pinpoint_hazard_assessments_total").is_some_and(|n| n > 0.0);
+        (timed && counted).then_some(text)
     })
     .await;
 

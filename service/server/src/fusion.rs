@@ -11,8 +11,10 @@
 //! configured to, so that the sites always belong to the DEM they come with.
 //!
 //! A job may also carry the regional map's inputs ([`FusionJob::regional`]): the thread fuses
-//! it first and keeps the newest regional map, on which the rover egress is planned whenever
-//! the zoomed-in window is too small to hold the drive.
+//! it after the window's outcome is sent (so it never delays the sites; only the first one is
+//! fused before) and keeps the newest regional map, on which the rover egress is planned
+//! whenever the zoomed-in window is too small to hold the drive. Its outcome goes back with the
+//! next fusion's.
 
 use std::sync::mpsc;
 use std::thread::JoinHandle;
@@ -128,20 +130,32 @@ impl FusionWorker {
             .name("dem-fusion".into())
             .spawn(move || {
                 crate::threads::set_own_nice(crate::threads::FUSION_NICE);
-                // The newest regional map, kept for the egress of later fusions.
+                // The newest regional map, kept for the egress of later fusions, and the
+                // outcome of a regional solve not yet handed back.
                 let mut regional_map: Option<FusedDem> = None;
+                let mut carried: Option<RegionalOutcome> = None;
                 while let Ok(job) = job_rx.recv() {
-                    let regional = job.regional.map(|inputs| {
+                    let solve_regional = |inputs: FusionInputs, map: &mut Option<FusedDem>| {
                         let start = Instant::now();
                         let result = inputs.solve();
-                        if let Ok(map) = &result {
-                            regional_map = Some(map.clone());
+                        if let Ok(fused) = &result {
+                            *map = Some(fused.clone());
                         }
                         RegionalOutcome {
                             result,
                             solve_time: start.elapsed(),
                         }
-                    });
+                    };
+                    // The regional map is solved after the window's sites are sent (they use the
+                    // one before), so that it never delays them; only the very first one goes
+                    // first. Its outcome goes back with the next fusion's.
+                    let (mut regional, mut later) = (carried.take(), None);
+                    match job.regional {
+                        Some(inputs) if regional_map.is_none() => {
+                            regional = Some(solve_regional(inputs, &mut regional_map));
+                        }
+                        other => later = other,
+                    }
                     let start = Instant::now();
                     let result = job.window.solve();
                     let solve_time = start.elapsed();
@@ -165,6 +179,9 @@ impl FusionWorker {
                     };
                     if result_tx.send(outcome).is_err() {
                         break;
+                    }
+                    if let Some(inputs) = later {
+                        carried = Some(solve_regional(inputs, &mut regional_map));
                     }
                 }
             })?;
