@@ -359,10 +359,22 @@ async fn the_dashboard_shows_the_descent_live_in_headless_chromium() {
 async fn the_dashboard_routes_answer_without_a_browser() {
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
     let config = dir.path().join("pinpoint.toml");
-    std::fs::write(&config, "[hazard]\negress_m = 60.0\ntop_k = 3\n")
-        .unwrap_or_else(|e| panic!("{e}"));
+    // A lander of its own, so that the footprint the page draws is seen to be the configured.
+    std::fs::write(
+        &config,
+        "[hazard]\negress_m = 60.0\ntop_k = 3\n[hazard.lander]\nfootprint_radius_m = 2.25\n",
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
     let config = config.display().to_string();
     let pd = Pinpointd::start("dashboard-routes", &["--demo", "--config", &config]);
+    let lander: serde_json::Value = reqwest::get(pd.http_url("/dashboard/lander.json"))
+        .await
+        .unwrap_or_else(|e| panic!("lander.json: {e}"))
+        .json()
+        .await
+        .unwrap_or_else(|e| panic!("lander.json body: {e}"));
+    assert_eq!(lander["footprintRadiusM"].as_f64(), Some(2.25), "{lander}");
+    assert_eq!(lander["legCount"].as_u64(), Some(4), "{lander}");
 
     for (path, content_type, needle) in [
         ("/", "text/html", "/dashboard.js"),

@@ -130,6 +130,7 @@ pub async fn run(
         snapshots: snapshot_rx,
         shutdown: shutdown_rx.clone(),
         ready: ready.clone(),
+        lander: Arc::new(config.hazard.lander.clone()),
     };
 
     let (health_reporter, health_service) = tonic_health::server::health_reporter();

@@ -58,16 +58,15 @@ async fn style() -> Response {
     asset("text/css; charset=utf-8", DASHBOARD_CSS)
 }
 
-/// The lander model the page draws the footprint with. The HTTP API does not see the
-/// configured `[hazard.lander]`, so this is the built-in default model, and says so.
-async fn lander() -> Json<Value> {
-    let m = pinpoint_core::hazard::LanderModel::default();
+/// The lander model the page draws the footprint with: the configured `[hazard.lander]`.
+async fn lander(State(s): State<ApiState>) -> Json<Value> {
+    let m = &s.lander;
     Json(json!({
         "legCount": m.leg_count,
         "footprintRadiusM": m.footprint_radius_m,
         "padRadiusM": m.pad_radius_m,
         "bodyRadiusM": m.body_radius_m,
-        "source": "the built-in default lander model ([hazard.lander] is not passed to the HTTP API)",
+        "source": "[hazard.lander] of the service's configuration",
     }))
 }
 

@@ -146,6 +146,8 @@ pub struct ApiState {
     /// Flips to true when shutdown starts; streams end on it.
     pub shutdown: watch::Receiver<bool>,
     pub ready: Arc<AtomicBool>,
+    /// The configured lander (`[hazard.lander]`), which the dashboard draws the footprint of.
+    pub lander: Arc<pinpoint_core::hazard::LanderModel>,
 }
 
 impl ApiState {
