@@ -196,14 +196,24 @@ fn centroid_and_scatter(points: &[Vector3<f64>], keep: &[bool]) -> (Vector3<f64>
     (c, scatter)
 }
 
+/// The median (the mean of the middle two for an even count; 0 for none), by selection in
+/// O(n): a flash LIDAR frame's 4096 residuals are ranked on every refit, on the state
+/// estimator's thread.
 fn median(values: &mut [f64]) -> f64 {
-    values.sort_by(f64::total_cmp);
     let n = values.len();
-    match (values.get(n / 2), n % 2) {
-        (Some(&hi), 1) => hi,
-        (Some(&hi), _) => values.get(n / 2 - 1).map_or(hi, |&lo| (lo + hi) / 2.0),
-        (None, _) => 0.0,
+    if n == 0 {
+        return 0.0;
     }
+    let (below, &mut hi, _) = values.select_nth_unstable_by(n / 2, f64::total_cmp);
+    if n % 2 == 1 {
+        return hi;
+    }
+    // Everything below the upper middle is at most it; the lower middle is their largest.
+    below
+        .iter()
+        .copied()
+        .max_by(f64::total_cmp)
+        .map_or(hi, |lo| (lo + hi) / 2.0)
 }
 
 fn check_points(
@@ -495,6 +505,23 @@ mod tests {
     /// (-0.1, -0.05): aspect atan2(-0.05, -0.1) = -153.435 deg.
     fn ground(x: f64, y: f64) -> f64 {
         0.1 * x + 0.05 * y - 100.0
+    }
+
+    #[test]
+    fn the_median_by_selection_equals_the_sorted_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for n in [0usize, 1, 2, 3, 4, 7, 10, 101, 4096] {
+            let values: Vec<f64> = (0..n).map(|_| gaussian(&mut rng, 2.0)).collect();
+            let mut sorted = values.clone();
+            sorted.sort_by(f64::total_cmp);
+            let want = match n {
+                0 => 0.0,
+                _ if n % 2 == 1 => sorted[n / 2],
+                _ => (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0,
+            };
+            let mut work = values.clone();
+            assert_eq!(median(&mut work), want, "n = {n}");
+        }
     }
 
     fn want_slope() -> f64 {
