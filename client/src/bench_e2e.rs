@@ -25,7 +25,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use pinpoint_proto::convert::to_wire::frame_to_wire;
-use pinpoint_sim::orbital::{OrbitalParams, orbital_dem, track_geometry};
 use pinpoint_sim::{DemoConfig, DemoSim};
 use serde_json::{Value, json};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -642,15 +641,9 @@ async fn load_run(spec: &RunSpec<'_>, factor: f64) -> Result<Value, String> {
 /// The simulator's orbital map of the scenario (as `pinpointd --demo` makes it) as a GeoTIFF,
 /// and a pinpointd config that gives it to the regional map.
 fn service_config(dir: &Path, config: &DemoConfig) -> Result<PathBuf, String> {
-    let geometry = track_geometry(&config.descent, REGIONAL_CELL_M, REGIONAL_HALF_SIDE_M)
+    let (geometry, z) = DemoSim::new(config.clone())
+        .orbital_map(REGIONAL_CELL_M, REGIONAL_HALF_SIDE_M)
         .map_err(|e| format!("orbital map: {e}"))?;
-    let sim = DemoSim::new(config.clone());
-    let z = orbital_dem(
-        sim.terrain(),
-        &geometry,
-        &OrbitalParams::default(),
-        config.seed,
-    );
     let tif = dir.join("orbital.tif");
     pinpoint_sim::io::write_geotiff(&tif, &geometry, &[&z]).map_err(|e| e.to_string())?;
     let toml_path = dir.join("pinpoint.toml");

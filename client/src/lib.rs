@@ -29,6 +29,7 @@ pub mod paper_tables;
 pub mod plan_cmd;
 pub mod render;
 pub mod render_flow;
+mod shm_newest;
 mod shm_publisher;
 mod shm_sites;
 mod shm_state;

@@ -6,17 +6,13 @@
 //! and the best site's egress path as `GetEgressPath(0)` gives it, its first waypoints at most),
 //! or the reason there are none, the text of `GetLandingSite`'s UNAVAILABLE.
 
-use std::time::{Duration, Instant};
-
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::*;
+use std::time::Duration;
 
 use pinpoint_proto::convert::shm_sites::{self, SitesDecodeError};
 pub use pinpoint_proto::convert::shm_sites::{RankedSites, SiteDetail, SiteEgress, SitesUpdate};
-use pinpoint_proto::shm::{self, ShmError, ShmHeader, ShmLandingSites};
+use pinpoint_proto::shm::{self, ShmError, ShmLandingSites};
 
-/// How often [`ShmSitesSubscriber::next`] looks for a new answer while it waits.
-const POLL: Duration = Duration::from_millis(2);
+use crate::shm_newest::NewestSubscriber;
 
 /// Why no sites could be read.
 #[derive(Debug, thiserror::Error)]
@@ -32,72 +28,45 @@ pub enum ShmSitesError {
 
 /// A subscriber to the sites topic of one prefix.
 pub struct ShmSitesSubscriber {
-    // Field order is drop order: the port goes before its service and node.
-    subscriber: Subscriber<ipc::Service, ShmLandingSites, ShmHeader>,
-    _service: shm::SitesService,
-    _node: Node<ipc::Service>,
-    name: String,
+    inner: NewestSubscriber<ShmLandingSites>,
 }
 
 impl std::fmt::Debug for ShmSitesSubscriber {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ShmSitesSubscriber")
-            .field("name", &self.name)
+            .field("name", &self.name())
             .finish_non_exhaustive()
     }
 }
 
 impl ShmSitesSubscriber {
     pub fn new(prefix: &str) -> Result<Self, ShmSitesError> {
-        let node = shm::node()?;
-        let service = shm::open_sites(&node, prefix)?;
-        let name = shm::service_name(prefix, shm::SITES_TOPIC);
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(shm::SITES_SUBSCRIBER_BUFFER)
-            .create()
-            .map_err(|e| ShmError::Port {
-                port: "subscriber",
-                name: name.clone(),
-                detail: format!("{e:?}"),
-            })?;
         Ok(ShmSitesSubscriber {
-            subscriber,
-            _service: service,
-            _node: node,
-            name,
+            inner: NewestSubscriber::new(
+                prefix,
+                shm::SITES_TOPIC,
+                shm::SITES_SUBSCRIBER_BUFFER,
+                shm::open_sites,
+            )?,
         })
     }
 
     /// The service name subscribed to.
     pub fn name(&self) -> &str {
-        &self.name
+        self.inner.name()
     }
 
     /// The newest answer received, skipping older ones still queued; waits up to `timeout`
     /// for one. `Ok(None)` when none arrived in time.
     pub fn next(&self, timeout: Duration) -> Result<Option<SitesUpdate>, ShmSitesError> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            let mut newest = None;
-            while let Some(sample) = self.subscriber.receive().map_err(|e| ShmError::Receive {
-                name: self.name.clone(),
-                detail: format!("{e:?}"),
-            })? {
-                newest = Some(shm_sites::from_shm(sample.user_header(), sample.payload()));
-            }
-            if let Some(decoded) = newest {
-                return decoded
-                    .map(Some)
-                    .map_err(|source| ShmSitesError::Malformed {
-                        name: self.name.clone(),
-                        source,
-                    });
-            }
-            if Instant::now() >= deadline {
-                return Ok(None);
-            }
-            std::thread::sleep(POLL);
+        match self.inner.next(timeout, shm_sites::from_shm)? {
+            None => Ok(None),
+            Some(decoded) => decoded
+                .map(Some)
+                .map_err(|source| ShmSitesError::Malformed {
+                    name: self.name().to_owned(),
+                    source,
+                }),
         }
     }
 }

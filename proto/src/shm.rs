@@ -719,20 +719,7 @@ pub type StateService = publish_subscribe::PortFactory<ipc::Service, ShmLanderSt
 /// Opens (or creates) the lander state topic. History 1: a subscriber that connects late gets
 /// the newest state without waiting for the next one.
 pub fn open_state(node: &Node<ipc::Service>, prefix: &str) -> Result<StateService, ShmError> {
-    let name = service_name(prefix, STATE_TOPIC);
-    node.service_builder(&parse_name(&name)?)
-        .publish_subscribe::<ShmLanderState>()
-        .user_header::<ShmHeader>()
-        .enable_safe_overflow(true)
-        .history_size(1)
-        .subscriber_max_buffer_size(STATE_SUBSCRIBER_BUFFER)
-        .max_publishers(MAX_PUBLISHERS)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .open_or_create()
-        .map_err(|e| ShmError::Service {
-            name,
-            detail: format!("{e:?}"),
-        })
+    open_newest::<ShmLanderState>(node, prefix, STATE_TOPIC, STATE_SUBSCRIBER_BUFFER)
 }
 
 /// Port factory of the sites topic.
@@ -741,13 +728,24 @@ pub type SitesService = publish_subscribe::PortFactory<ipc::Service, ShmLandingS
 /// Opens (or creates) the landing sites topic. History 1: sites are published only when the
 /// answer changes, so a subscriber that connects late gets the current answer at once.
 pub fn open_sites(node: &Node<ipc::Service>, prefix: &str) -> Result<SitesService, ShmError> {
-    let name = service_name(prefix, SITES_TOPIC);
+    open_newest::<ShmLandingSites>(node, prefix, SITES_TOPIC, SITES_SUBSCRIBER_BUFFER)
+}
+
+/// An out-topic whose subscribers want the newest sample: safe overflow, history 1, a short
+/// subscriber queue.
+fn open_newest<P: std::fmt::Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+    topic: &str,
+    subscriber_buffer: usize,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, P, ShmHeader>, ShmError> {
+    let name = service_name(prefix, topic);
     node.service_builder(&parse_name(&name)?)
-        .publish_subscribe::<ShmLandingSites>()
+        .publish_subscribe::<P>()
         .user_header::<ShmHeader>()
         .enable_safe_overflow(true)
         .history_size(1)
-        .subscriber_max_buffer_size(SITES_SUBSCRIBER_BUFFER)
+        .subscriber_max_buffer_size(subscriber_buffer)
         .max_publishers(MAX_PUBLISHERS)
         .max_subscribers(MAX_SUBSCRIBERS)
         .open_or_create()

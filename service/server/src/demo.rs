@@ -12,7 +12,6 @@ use anyhow::{Context, bail};
 use pinpoint_client::ShmPublisher;
 use pinpoint_core::terrain::rolling::PriorDem;
 use pinpoint_proto::convert::to_wire::frame_to_wire;
-use pinpoint_sim::orbital::{OrbitalParams, track_geometry};
 use pinpoint_sim::{DemoConfig, DemoSim};
 
 use crate::config::Config;
@@ -44,14 +43,10 @@ impl PreparedDemo {
     /// `cell_size_m`, covering the whole descent track with `margin_m` around it: what the
     /// regional map gets in place of the orbital DEM a mission would load.
     pub fn orbital_prior(&self, cell_size_m: f64, margin_m: f64) -> anyhow::Result<PriorDem> {
-        let geometry = track_geometry(&self.sim.config().descent, cell_size_m, margin_m)
+        let (geometry, elevation_m) = self
+            .sim
+            .orbital_map(cell_size_m, margin_m)
             .context("orbital map")?;
-        let elevation_m = pinpoint_sim::orbital::orbital_dem(
-            self.sim.terrain(),
-            &geometry,
-            &OrbitalParams::default(),
-            self.sim.config().seed,
-        );
         Ok(PriorDem {
             geometry,
             elevation_m,

@@ -235,11 +235,13 @@ fn run_terrain(
     shared: &SharedView,
 ) {
     use std::sync::mpsc::RecvTimeoutError;
-    let mut dem = terrain
-        .view(&Err(Unavailable::new(
-            "no LIDAR frame has been placed on the map yet",
-        )))
-        .dem;
+    // The DEM answer the last view served (first: the initial one).
+    let mut dem = shared
+        .view
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+        .dem
+        .clone();
     loop {
         let mut changed = false;
         match inbox.recv_timeout(TERRAIN_POLL) {
@@ -466,15 +468,9 @@ mod tests {
         )
     }
 
-    #[test]
-    fn with_the_mission_clock_a_fusion_runs_before_the_first_frame_of_the_next_period() {
-        let mut config = Config::default();
-        config.dem.rows = 64;
-        config.dem.cols = 64;
-        config.dem.fusion_clock = FusionClock::Mission;
-        config.dem.fusion_period_s = 0.5;
-        let mut stages = Stages::new(&config).unwrap_or_else(|e| panic!("{e}"));
-        let initial = stages.initial_snapshot();
+    /// An attitude (star tracker) and a position at 1 ms, then at 2 ms a LIDAR frame of 400
+    /// returns from a level body 100 m above flat ground at 2 m: a square of returns under it.
+    fn place_lidar_frame(stages: &mut Stages) {
         stages.process(&frame(
             "star0",
             1_000_000,
@@ -502,6 +498,18 @@ mod tests {
                 data: LidarData::Points(points),
             }),
         ));
+    }
+
+    #[test]
+    fn with_the_mission_clock_a_fusion_runs_before_the_first_frame_of_the_next_period() {
+        let mut config = Config::default();
+        config.dem.rows = 64;
+        config.dem.cols = 64;
+        config.dem.fusion_clock = FusionClock::Mission;
+        config.dem.fusion_period_s = 0.5;
+        let mut stages = Stages::new(&config).unwrap_or_else(|e| panic!("{e}"));
+        let initial = stages.initial_snapshot();
+        place_lidar_frame(&mut stages);
         // The wall clock never fuses in this mode.
         assert!(!stages.poll_fusion(Instant::now() + Duration::from_secs(10)));
         assert!(stages.snapshot(&initial).dem.is_err());
@@ -544,34 +552,7 @@ mod tests {
         assert_eq!(s.dem_stats.camera_frames_unplaced, 1);
         assert!(s.dem.is_err());
 
-        stages.process(&frame(
-            "star0",
-            1_000_000,
-            Payload::StarTracker(StarTrackerFix {
-                attitude: UnitQuaternion::identity(),
-                sigma_rad: 1e-4,
-            }),
-        ));
-        stages.process(&frame(
-            "nav0",
-            1_000_000,
-            Payload::NavFix(NavFix {
-                position_map_m: Vector3::new(3.0, -4.0, 100.0),
-                sigma_m: Vector3::new(1.0, 1.0, 1.0),
-            }),
-        ));
-        // Level body 100 m above flat ground at 2 m: a square of returns under it.
-        let points: Vec<Point3<f32>> = (0..400)
-            .map(|i| Point3::new((i % 20) as f32 - 10.0, (i / 20) as f32 - 10.0, -98.0))
-            .collect();
-        stages.process(&frame(
-            "lidar0",
-            2_000_000,
-            Payload::Lidar(LidarScan {
-                extrinsics: Isometry3::identity(),
-                data: LidarData::Points(points),
-            }),
-        ));
+        place_lidar_frame(&mut stages);
         let s = stages.snapshot(&initial);
         let reason = s
             .dem

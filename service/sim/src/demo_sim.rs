@@ -9,6 +9,7 @@
 
 use pinpoint_core::frame::{Frame, FrameHeader};
 use pinpoint_core::sensor::{SensorId, SensorKind};
+use pinpoint_core::terrain::grid::{GridError, GridGeometry};
 use rand_chacha::ChaCha8Rng;
 
 use crate::descent::{DemoDescent, TruthState};
@@ -144,6 +145,24 @@ impl DemoSim {
     /// Ground truth at `t_ns` (any time, independent of what was asked before).
     pub fn truth(&self, t_ns: u64) -> TruthState {
         self.config.descent.truth(t_ns)
+    }
+
+    /// The simulated orbital map of this world ([`crate::orbital`], default parameters) on
+    /// cells of `cell_size_m` over the descent track with `margin_m` around it: the grid and
+    /// its elevations.
+    pub fn orbital_map(
+        &self,
+        cell_size_m: f64,
+        margin_m: f64,
+    ) -> Result<(GridGeometry, Vec<f32>), GridError> {
+        let geometry = crate::orbital::track_geometry(&self.config.descent, cell_size_m, margin_m)?;
+        let elevation_m = crate::orbital::orbital_dem(
+            self.terrain(),
+            &geometry,
+            &crate::orbital::OrbitalParams::default(),
+            self.config.seed,
+        );
+        Ok((geometry, elevation_m))
     }
 
     pub fn terrain(&self) -> &Terrain {

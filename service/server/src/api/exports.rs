@@ -126,32 +126,33 @@ pub async fn dem_tif(
     State(s): State<ApiState>,
     Query(q): Query<HashMap<String, String>>,
 ) -> Response {
-    if let Err(r) = only(&q, &[]) {
-        return r;
-    }
-    let dem = match wire_dem(&s) {
-        Ok(d) => d,
-        Err(r) => return r,
-    };
-    match fetch_dem::dem_geotiff(&dem) {
-        Ok(bytes) => file(TIFF, "dem.tif", dem.t_ns, vec![], bytes),
-        Err(e) => internal(e),
-    }
+    dem_file(&s, &q, TIFF, "dem.tif", fetch_dem::dem_geotiff)
 }
 
 pub async fn dem_png(
     State(s): State<ApiState>,
     Query(q): Query<HashMap<String, String>>,
 ) -> Response {
-    if let Err(r) = only(&q, &[]) {
+    dem_file(&s, &q, PNG, "dem.png", fetch_dem::dem_png)
+}
+
+/// The newest DEM (no query parameters) encoded by `encode` as the file `name`.
+fn dem_file(
+    s: &ApiState,
+    q: &HashMap<String, String>,
+    content_type: &'static str,
+    name: &str,
+    encode: fn(&v1::Dem) -> Result<Vec<u8>, String>,
+) -> Response {
+    if let Err(r) = only(q, &[]) {
         return r;
     }
-    let dem = match wire_dem(&s) {
+    let dem = match wire_dem(s) {
         Ok(d) => d,
         Err(r) => return r,
     };
-    match fetch_dem::dem_png(&dem) {
-        Ok(bytes) => file(PNG, "dem.png", dem.t_ns, vec![], bytes),
+    match encode(&dem) {
+        Ok(bytes) => file(content_type, name, dem.t_ns, vec![], bytes),
         Err(e) => internal(e),
     }
 }

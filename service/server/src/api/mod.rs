@@ -10,6 +10,7 @@ pub mod exports;
 pub mod grpc;
 pub mod http;
 pub mod metrics;
+pub mod shm_out;
 pub mod shm_sites;
 pub mod shm_state;
 

@@ -15,12 +15,10 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::*;
-
 use pinpoint_proto::convert::shm_sites::{self, SitesUpdate};
-use pinpoint_proto::shm::{self, ShmError, ShmHeader, ShmLandingSites};
+use pinpoint_proto::shm::{self, ShmError, ShmLandingSites};
+
+use super::shm_out::OutTopic;
 
 use crate::snapshot::{HazardSnapshot, Snapshot};
 
@@ -33,15 +31,9 @@ enum Published {
 
 /// Publishes the landing-site answer when it changes.
 pub struct ShmSitesPublisher {
-    // Field order is drop order: the port goes before its service and node.
-    publisher: Publisher<ipc::Service, ShmLandingSites, ShmHeader>,
-    _service: shm::SitesService,
-    _node: Node<ipc::Service>,
-    name: String,
+    topic: OutTopic<ShmLandingSites>,
     last: Option<Published>,
     published: u64,
-    failures: u64,
-    last_warning: Option<Instant>,
     last_connections_update: Instant,
 }
 
@@ -51,35 +43,18 @@ const CONNECTIONS_PERIOD: Duration = Duration::from_millis(20);
 impl std::fmt::Debug for ShmSitesPublisher {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ShmSitesPublisher")
-            .field("name", &self.name)
+            .field("topic", &self.topic)
             .field("published", &self.published)
-            .field("failures", &self.failures)
             .finish_non_exhaustive()
     }
 }
 
 impl ShmSitesPublisher {
     pub fn new(prefix: &str) -> Result<Self, ShmError> {
-        let node = shm::node()?;
-        let service = shm::open_sites(&node, prefix)?;
-        let name = shm::service_name(prefix, shm::SITES_TOPIC);
-        let publisher = service
-            .publisher_builder()
-            .create()
-            .map_err(|e| ShmError::Port {
-                port: "publisher",
-                name: name.clone(),
-                detail: format!("{e:?}"),
-            })?;
         Ok(ShmSitesPublisher {
-            publisher,
-            _service: service,
-            _node: node,
-            name,
+            topic: OutTopic::new(prefix, shm::SITES_TOPIC, shm::open_sites)?,
             last: None,
             published: 0,
-            failures: 0,
-            last_warning: None,
             last_connections_update: Instant::now(),
         })
     }
@@ -109,7 +84,7 @@ impl ShmSitesPublisher {
                     Err(reason) => Published::Unavailable(reason),
                 });
             }
-            Err(e) => self.failed(&e),
+            Err(e) => self.topic.failed("sites", &e),
         }
     }
 
@@ -120,22 +95,8 @@ impl ShmSitesPublisher {
             return;
         }
         self.last_connections_update = Instant::now();
-        if let Err(e) = self.publisher.update_connections() {
-            self.failed(&ShmError::Send {
-                name: self.name.clone(),
-                detail: format!("cannot update connections: {e:?}"),
-            });
-        }
-    }
-
-    fn failed(&mut self, e: &ShmError) {
-        self.failures += 1;
-        if self
-            .last_warning
-            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
-        {
-            tracing::warn!(failures = self.failures, "sites topic: {e}");
-            self.last_warning = Some(Instant::now());
+        if let Err(e) = self.topic.update_connections() {
+            self.topic.failed("sites", &e);
         }
     }
 
@@ -155,17 +116,7 @@ impl ShmSitesPublisher {
                 .map_err(Clone::clone),
         };
         let (header, payload) = shm_sites::to_shm(&update);
-        let send_error = |e: &dyn std::fmt::Debug| ShmError::Send {
-            name: self.name.clone(),
-            detail: format!("{e:?}"),
-        };
-        let mut sample = self.publisher.loan_uninit().map_err(|e| send_error(&e))?;
-        *sample.user_header_mut() = header;
-        sample
-            .write_payload(payload)
-            .send()
-            .map_err(|e| send_error(&e))?;
-        Ok(())
+        self.topic.send(header, payload)
     }
 }
 
@@ -173,7 +124,9 @@ impl ShmSitesPublisher {
 mod tests {
     use super::*;
     use iceoryx2::port::subscriber::Subscriber;
+    use iceoryx2::prelude::*;
     use pinpoint_core::state::LanderState;
+    use pinpoint_proto::shm::ShmHeader;
 
     fn subscriber(
         node: &Node<ipc::Service>,
