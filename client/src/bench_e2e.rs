@@ -24,7 +24,6 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use pinpoint_proto::convert::to_wire::frame_to_wire;
 use pinpoint_sim::{DemoConfig, DemoSim};
 use serde_json::{Value, json};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -245,23 +244,6 @@ fn proc_status_mb(pid: u32, field: &str) -> Option<f64> {
     let line = status.lines().find(|l| l.starts_with(field))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
-}
-
-/// Encoded protobuf bytes of the frames the scenario produces in `duration_s`.
-fn scenario_bytes(config: &DemoConfig, duration_s: f64) -> (u64, u64) {
-    use prost::Message;
-    let end_ns = (duration_s * 1e9) as u64;
-    let mut sim = DemoSim::new(config.clone());
-    let (mut frames, mut bytes) = (0u64, 0u64);
-    let mut t = 0u64;
-    while t < end_ns {
-        t = t.saturating_add(100_000_000).min(end_ns);
-        for f in sim.frames_until(t) {
-            frames += 1;
-            bytes += frame_to_wire(&f).encoded_len() as u64;
-        }
-    }
-    (frames, bytes)
 }
 
 fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
@@ -500,7 +482,7 @@ async fn nominal_run(spec: &RunSpec<'_>, args: &E2eArgs) -> Result<Value, String
 }
 
 /// The throughput run: the same frames as fast as the transport takes them.
-async fn throughput_run(spec: &RunSpec<'_>, est: (u64, u64)) -> Result<Value, String> {
+async fn throughput_run(spec: &RunSpec<'_>) -> Result<Value, String> {
     let prefix = format!("bench-e2e-{}-{}-fast", std::process::id(), spec.via);
     let service = Service::start(spec.bin, spec.service_config, &prefix)?;
     let url = service.grpc_url();
@@ -520,9 +502,8 @@ async fn throughput_run(spec: &RunSpec<'_>, est: (u64, u64)) -> Result<Value, St
     let accepted = settled_accepted(&mut client).await?.saturating_sub(before);
     let stats = client.stats().await.map_err(|e| e.to_string())?;
     let wall = report.wall_time_s;
-    let (est_frames, est_bytes) = est;
-    let bytes_per_frame = if est_frames > 0 {
-        est_bytes as f64 / est_frames as f64
+    let bytes_per_frame = if report.frames > 0 {
+        report.wire_bytes as f64 / report.frames as f64
     } else {
         0.0
     };
@@ -538,6 +519,7 @@ async fn throughput_run(spec: &RunSpec<'_>, est: (u64, u64)) -> Result<Value, St
         "frames_accepted": accepted,
         "lost_total": stats.lost_total,
         "queue_dropped_total": stats.queue_dropped_total,
+        "wire_bytes_sent": report.wire_bytes,
         "feed_wall_s": wall,
         "ingest_frames_per_s": frames_per_s,
         "ingest_mb_per_s_est": frames_per_s * bytes_per_frame / 1e6,
@@ -709,7 +691,6 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
     }
     let dir = tempfile::tempdir().map_err(|e| format!("temporary directory: {e}"))?;
     let service_config = service_config(dir.path(), &config)?;
-    let est = scenario_bytes(&config, duration_s);
     let spec = |via| RunSpec {
         bin: &bin,
         service_config: &service_config,
@@ -719,8 +700,8 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
     };
     let shm = nominal_run(&spec("shm"), args).await?;
     let grpc = nominal_run(&spec("grpc"), args).await?;
-    let shm_fast = throughput_run(&spec("shm"), est).await?;
-    let grpc_fast = throughput_run(&spec("grpc"), est).await?;
+    let shm_fast = throughput_run(&spec("shm")).await?;
+    let grpc_fast = throughput_run(&spec("grpc")).await?;
     let load = if args.load_factor > 0.0 {
         load_run(&spec("shm"), args.load_factor).await?
     } else {
@@ -748,8 +729,6 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
         "peak_rss_mb": peak,
         "load_rss_growth_pct": get(&load, &["rss_growth_after_warmup_pct"]),
         "lidar_16k_to_dem_p99_ms": get(&load, &["dem_lidar", "p99_ms"]),
-        "est_frames": est.0,
-        "est_bytes": est.1,
         "shm": shm,
         "grpc": grpc,
         "shm_fast": shm_fast,
@@ -758,7 +737,7 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
         "notes": [
             "Latency quantiles from /metrics are the upper bound of the cumulative histogram bucket where the quantile falls; null without observations or when it falls in +Inf.",
             "Top-level latencies and site queries come from the nominal iceoryx2 run (real-time feed): state_update = pinpoint_frame_to_state_seconds (accepted -> state updated), lidar_to_dem = stage dem_lidar (one LIDAR frame's returns into the rolling DEM and the regional map; the demo's frames have 121 or 4096 returns), frame_to_site = pinpoint_frame_to_site_seconds (the newest frame a fusion took -> its sites published), shm_ingest = pinpoint_shm_ingest_seconds (iceoryx2 publish stamp -> accepted).",
-            "Throughput: accepted frames (GetStats) / feed wall time at fast pace; MB/s uses the scenario's mean protobuf-encoded frame size (the stats count no bytes; the shm layout differs).",
+            "Throughput: accepted frames (GetStats) / feed wall time at fast pace; MB/s = accepted frames/s times the mean protobuf-encoded size of the frames sent (the service counts no bytes; the shm layout differs).",
             "Site queries: N tasks sharing one gRPC channel, together at query_rate_hz, from the first site until the feed ends; every answer timed.",
             "The load run flies the flash LIDAR at 128 x 128 (16384 returns a frame; the demo's is 64 x 64): lidar_16k_to_dem_p99_ms is its dem_lidar p99 (stripe frames of 121 returns are in the same histogram).",
             "peak_rss_mb = VmHWM of the nominal runs' pinpointd. The load run samples VmRSS every 0.5 s; growth = (max after warm-up - value at warm-up) / value at warm-up, end growth the same with the last sample, warm-up = the first quarter of the run; rss_max_mb_per_5s is the series.",

@@ -50,6 +50,8 @@ pub enum Pace {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SimulateReport {
     pub frames: u64,
+    /// Protobuf-encoded bytes of those frames.
+    pub wire_bytes: u64,
     /// Frames that reached no shared-memory subscriber.
     pub unheard: u64,
     /// gRPC only: the server's summary.
@@ -153,6 +155,7 @@ pub async fn run(
         for frame in sim.frames_until(t_ns) {
             let wire = frame_to_wire(&frame);
             report.frames += 1;
+            report.wire_bytes += prost::Message::encoded_len(&wire) as u64;
             match &mut sink {
                 Sink::Shm(p) => {
                     if p.publish(&wire)? == 0 {
