@@ -13,8 +13,9 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use pinpoint_core::hazard::illumination::SunDirection;
+use pinpoint_core::hazard::illumination::{self, SunDirection};
 use pinpoint_core::hazard::{HazardInput, LanderModel, SiteRequest, compute, select, slope};
+use pinpoint_core::hazard::{distance, footprint};
 use pinpoint_core::terrain::GridGeometry;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -90,6 +91,36 @@ fn bench(c: &mut Criterion) {
         b.iter(|| compute(black_box(&input), &lander).unwrap_or_else(|e| panic!("{e}")))
     });
     let layers = compute(&input, &lander).unwrap_or_else(|e| panic!("{e}"));
+    // Where the layers' time goes: each stage alone, on the same DEM.
+    group.bench_function("stage_footprint_fit", |b| {
+        b.iter(|| {
+            footprint::fit(
+                black_box(&z),
+                &g,
+                lander.footprint_radius_m,
+                lander.body_radius_m,
+            )
+        })
+    });
+    group.bench_function("stage_relief", |b| {
+        b.iter(|| {
+            footprint::relief(
+                black_box(&z),
+                &g,
+                lander.footprint_radius_m,
+                &layers.fit.plane_m,
+            )
+        })
+    });
+    group.bench_function("stage_pad_max", |b| {
+        b.iter(|| footprint::disc_max(black_box(&z), &g, lander.pad_radius_m))
+    });
+    group.bench_function("stage_distance_transform", |b| {
+        b.iter(|| distance::distance_to_hazard_m(black_box(&layers.hazard), &g))
+    });
+    group.bench_function("stage_shadows", |b| {
+        b.iter(|| illumination::shadows(black_box(&z), &g, &sun))
+    });
     let request = SiteRequest {
         top_k: 5,
         suns: vec![sun],

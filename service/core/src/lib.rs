@@ -10,11 +10,13 @@
 //! - [`hazard`]: hazard layers, safety and landing sites from a DEM.
 //! - [`planning`]: rover traversability and egress paths.
 //! - [`vision`]: optical flow, surface velocity and time to contact from the camera.
+//! - [`simd`]: the vector instructions hot kernels run with, picked at run time.
 
 pub mod frame;
 pub mod hazard;
 pub mod planning;
 pub mod sensor;
+pub mod simd;
 pub mod state;
 pub mod terrain;
 pub mod vision;

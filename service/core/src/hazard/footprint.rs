@@ -182,9 +182,12 @@ pub(crate) fn disc_on(radius_m: f64, geometry: &GridGeometry) -> Result<Disc, Fo
     Ok(disc)
 }
 
-/// Per-row prefix sums (cols + 1 entries a row) of the moments the fit needs.
-struct Prefix {
+/// Per-row prefix sums (cols + 1 entries a row) of z, z·col, z·col² and z² (an unknown cell
+/// adds 0) and of the unknown cells, for the 2·reach + 1 rows a row of centres reads: a ring,
+/// row `r` in slot `r mod slots`, each DEM row summed once as the centres move down.
+struct PrefixRing {
     stride: usize,
+    slots: usize,
     z: Vec<f64>,
     z_col: Vec<f64>,
     z_col2: Vec<f64>,
@@ -192,43 +195,115 @@ struct Prefix {
     unknown: Vec<u32>,
 }
 
-impl Prefix {
-    fn new(centred: &[f32], rows: usize, cols: usize) -> Prefix {
+impl PrefixRing {
+    fn new(cols: usize, slots: usize) -> PrefixRing {
         let stride = cols + 1;
-        let n = rows * stride;
-        let mut p = Prefix {
+        let n = slots * stride;
+        PrefixRing {
             stride,
+            slots,
             z: vec![0.0; n],
             z_col: vec![0.0; n],
             z_col2: vec![0.0; n],
             z2: vec![0.0; n],
             unknown: vec![0; n],
-        };
-        for row in 0..rows {
-            let src = &centred[row * cols..(row + 1) * cols];
-            let base = row * stride;
-            let (mut s0, mut s1, mut s2, mut sz2, mut nn) = (0.0, 0.0, 0.0, 0.0, 0u32);
-            for (col, &v) in src.iter().enumerate() {
-                if v.is_finite() {
-                    let z = f64::from(v);
-                    let c = col as f64;
-                    s0 += z;
-                    s1 += z * c;
-                    s2 += z * c * c;
-                    sz2 += z * z;
-                } else {
-                    nn += 1;
-                }
-                let at = base + col + 1;
-                p.z[at] = s0;
-                p.z_col[at] = s1;
-                p.z_col2[at] = s2;
-                p.z2[at] = sz2;
-                p.unknown[at] = nn;
-            }
         }
-        p
     }
+
+    /// Index of row `row`'s entry 0.
+    fn start(&self, row: usize) -> usize {
+        (row % self.slots) * self.stride
+    }
+
+    /// Sums DEM row `row` (of `cols` cells) into its slot.
+    fn fill(&mut self, centred: &[f32], cols: usize, row: usize) {
+        let base = self.start(row);
+        let src = &centred[row * cols..(row + 1) * cols];
+        let (mut s0, mut s1, mut s2, mut sq, mut nn) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0u32);
+        self.z[base] = 0.0;
+        self.z_col[base] = 0.0;
+        self.z_col2[base] = 0.0;
+        self.z2[base] = 0.0;
+        self.unknown[base] = 0;
+        for (col, &v) in src.iter().enumerate() {
+            let known = v.is_finite();
+            let z = if known { f64::from(v) } else { 0.0 };
+            let c = col as f64;
+            s0 += z;
+            s1 += z * c;
+            s2 += z * c * c;
+            sq += z * z;
+            nn += u32::from(!known);
+            let at = base + col + 1;
+            self.z[at] = s0;
+            self.z_col[at] = s1;
+            self.z_col2[at] = s2;
+            self.z2[at] = sq;
+            self.unknown[at] = nn;
+        }
+    }
+}
+
+/// Centres fitted together: a row of centres is taken in spans of this many, so that their
+/// running sums and maxima stay in the first-level cache while each footprint cell is read
+/// once for all of them.
+const SPAN: usize = 256;
+
+/// Per-span scratch: the moments, each centre's plane (on the centred heights, cell units:
+/// value at the centre, gradient east and north) and the residual pass's running values.
+struct SpanScratch {
+    s0: Vec<f64>,
+    s1: Vec<f64>,
+    s2: Vec<f64>,
+    sy: Vec<f64>,
+    syy: Vec<f64>,
+    sq: Vec<f64>,
+    unknown: Vec<u32>,
+    value: Vec<f32>,
+    east: Vec<f32>,
+    north: Vec<f32>,
+    base: Vec<f32>,
+    hi: Vec<f32>,
+    lo: Vec<f32>,
+    body_hi: Vec<f32>,
+}
+
+impl SpanScratch {
+    fn new() -> SpanScratch {
+        let (d, f) = (vec![0.0f64; SPAN], vec![0.0f32; SPAN]);
+        SpanScratch {
+            s0: d.clone(),
+            s1: d.clone(),
+            s2: d.clone(),
+            sy: d.clone(),
+            syy: d.clone(),
+            sq: d,
+            unknown: vec![0; SPAN],
+            value: f.clone(),
+            east: f.clone(),
+            north: f.clone(),
+            base: f.clone(),
+            hi: f.clone(),
+            lo: f.clone(),
+            body_hi: f,
+        }
+    }
+}
+
+/// The constants of one fit: the grid, the two discs and the disc's moments.
+struct FitSetup<'a> {
+    centred: &'a [f32],
+    cols: usize,
+    cell_m: f64,
+    /// Added back to the centred heights.
+    offset_m: f64,
+    disc: &'a Disc,
+    /// The body disc's half-width on each of the footprint's chords (None: not reached).
+    body_half: Vec<Option<usize>>,
+    count: f64,
+    sxx: f64,
+    sqq: f64,
+    mean_r2: f64,
 }
 
 /// Fits the footprint disc of `radius_m` (and the inner body disc of `body_radius_m`) at every
@@ -245,179 +320,281 @@ pub fn fit(
         return Err(FootprintError::Radius(body_radius_m));
     }
     let body = Disc::new(body_radius_m / geometry.cell_size_m);
-    let (rows, cols) = (geometry.rows, geometry.cols);
-    let cell = geometry.cell_size_m;
-    let n = rows * cols;
+    Ok(crate::simd::widest(FitDiscs {
+        elevation_m,
+        geometry,
+        disc: &disc,
+        body: &body,
+    }))
+}
 
-    // Heights relative to their mean, so that the moments stay small.
-    let (sum, known) = elevation_m
-        .iter()
-        .filter(|v| v.is_finite())
-        .fold((0.0f64, 0usize), |(s, k), &v| (s + f64::from(v), k + 1));
-    let offset = if known > 0 { sum / known as f64 } else { 0.0 };
-    let centred: Vec<f32> = elevation_m
-        .iter()
-        .map(|&v| (f64::from(v) - offset) as f32)
-        .collect();
-    let prefix = Prefix::new(&centred, rows, cols);
+/// [`fit`] on checked input (the disc fits the grid, the body disc within it).
+struct FitDiscs<'a> {
+    elevation_m: &'a [f32],
+    geometry: &'a GridGeometry,
+    disc: &'a Disc,
+    body: &'a Disc,
+}
 
-    let nan = f32::NAN;
-    let mut out = FootprintFit {
-        plane_m: vec![nan; n],
-        gradient_east: vec![nan; n],
-        gradient_north: vec![nan; n],
-        tilt_deg: vec![nan; n],
-        rms_m: vec![nan; n],
-        max_abs_residual_m: vec![nan; n],
-        body_max_residual_m: vec![nan; n],
-        curvature_per_m: vec![nan; n],
-    };
-    let reach = disc.reach();
-    let count = disc.count() as f64;
-    let sxx = disc.sum_dx2();
-    let sqq = disc.sum_q2();
-    let mean_r2 = disc.mean_r2();
-    let (c0, c1) = (reach, cols - reach);
-    let width = c1 - c0;
+impl crate::simd::Kernel for FitDiscs<'_> {
+    type Output = FootprintFit;
 
-    // Per-centre-row scratch, over the columns c0..c1.
-    let mut s0 = vec![0.0f64; width];
-    let mut sx = vec![0.0f64; width];
-    let mut sy = vec![0.0f64; width];
-    let mut sz2 = vec![0.0f64; width];
-    let mut sr2 = vec![0.0f64; width];
-    let mut unknown = vec![0u32; width];
-    // Plane per centre in cell units on the centred heights (f32 for the residual pass).
-    let mut plane = vec![0.0f32; width];
-    let mut gx = vec![0.0f32; width];
-    let mut gy = vec![0.0f32; width];
-    let mut base = vec![0.0f32; width];
-    let mut hi = vec![0.0f32; width];
-    let mut lo = vec![0.0f32; width];
-    let mut body_hi = vec![0.0f32; width];
-
-    for row in reach..rows - reach {
-        s0.fill(0.0);
-        sx.fill(0.0);
-        sy.fill(0.0);
-        sz2.fill(0.0);
-        sr2.fill(0.0);
-        unknown.fill(0);
-        for &(dy, half) in disc.chords() {
-            let rr = (row as isize + dy) as usize;
-            let pb = rr * prefix.stride;
-            let dn = -(dy as f64); // north offset, cells
-            // Chord [c - half, c + half] for the centres c0..c1: prefix entries
-            // [c0 - half, c1 - half) and [c0 + half + 1, c1 + half + 1) of the row.
-            let (a, b) = (pb + c0 - half, pb + c0 + half + 1);
-            fn seg(p: &[f64], a: usize, b: usize, width: usize) -> (&[f64], &[f64]) {
-                (&p[a..a + width], &p[b..b + width])
-            }
-            let (z_lo, z_hi) = seg(&prefix.z, a, b, width);
-            let (c1_lo, c1_hi) = seg(&prefix.z_col, a, b, width);
-            let (c2_lo, c2_hi) = seg(&prefix.z_col2, a, b, width);
-            let (q_lo, q_hi) = seg(&prefix.z2, a, b, width);
-            for (i, cf) in (c0..c1).map(|c| c as f64).enumerate() {
-                let seg0 = z_hi[i] - z_lo[i];
-                let seg1 = c1_hi[i] - c1_lo[i];
-                let seg2 = c2_hi[i] - c2_lo[i];
-                // Σ z·dx and Σ z·dx² over the chord, dx = col − c.
-                let zdx = seg1 - cf * seg0;
-                let zdx2 = seg2 - 2.0 * cf * seg1 + cf * cf * seg0;
-                s0[i] += seg0;
-                sx[i] += zdx;
-                sy[i] += dn * seg0;
-                sr2[i] += zdx2 + dn * dn * seg0;
-                sz2[i] += q_hi[i] - q_lo[i];
-            }
-            let (u_lo, u_hi) = (&prefix.unknown[a..a + width], &prefix.unknown[b..b + width]);
-            for ((acc, lo), hi) in unknown.iter_mut().zip(u_lo).zip(u_hi) {
-                *acc += hi - lo;
-            }
-        }
-        let mut any_known = false;
-        for i in 0..width {
-            let at = row * cols + c0 + i;
-            if unknown[i] > 0 {
-                plane[i] = f32::NAN;
-                continue;
-            }
-            any_known = true;
-            let c = s0[i] / count;
-            let (ax, ay) = (sx[i] / sxx, sy[i] / sxx); // m per cell
-            let e = (sr2[i] - mean_r2 * s0[i]) / sqq; // m per cell²
-            let rss = (sz2[i] - count * c * c - sxx * (ax * ax + ay * ay)).max(0.0);
-            let (ge, gn) = (ax / cell, ay / cell);
-            plane[i] = c as f32;
-            gx[i] = ax as f32;
-            gy[i] = ay as f32;
-            out.plane_m[at] = (c + offset) as f32;
-            out.gradient_east[at] = ge as f32;
-            out.gradient_north[at] = gn as f32;
-            out.tilt_deg[at] = (ge.hypot(gn)).atan().to_degrees() as f32;
-            out.rms_m[at] = (rss / count).sqrt() as f32;
-            out.curvature_per_m[at] = (2.0 * e / (cell * cell)) as f32;
-        }
-        if !any_known {
-            continue;
-        }
-
-        // The residual pass: for every chord cell, across the whole row of centres.
-        hi.fill(f32::NEG_INFINITY);
-        lo.fill(f32::INFINITY);
-        body_hi.fill(f32::NEG_INFINITY);
-        let body_chords = body.chords();
+    #[inline(always)]
+    fn run(self) -> FootprintFit {
+        let (disc, body) = (self.disc, self.body);
+        let (rows, cols) = (self.geometry.rows, self.geometry.cols);
+        let n = rows * cols;
+        // Heights relative to their mean, so that the moments stay small.
+        let (sum, known) = self
+            .elevation_m
+            .iter()
+            .filter(|v| v.is_finite())
+            .fold((0.0f64, 0usize), |(s, k), &v| (s + f64::from(v), k + 1));
+        let offset_m = if known > 0 { sum / known as f64 } else { 0.0 };
+        let centred: Vec<f32> = self
+            .elevation_m
+            .iter()
+            .map(|&v| (f64::from(v) - offset_m) as f32)
+            .collect();
         let body_reach = body.reach() as isize;
-        for &(dy, half) in disc.chords() {
-            let rr = (row as isize + dy) as usize;
-            let zrow = &centred[rr * cols..(rr + 1) * cols];
-            let dn = -(dy as f32);
-            for i in 0..width {
-                base[i] = plane[i] + gy[i] * dn;
+        let setup = FitSetup {
+            centred: &centred,
+            cols,
+            cell_m: self.geometry.cell_size_m,
+            offset_m,
+            disc,
+            body_half: disc
+                .chords()
+                .iter()
+                .map(|&(dy, _)| {
+                    (dy.abs() <= body_reach)
+                        .then(|| body.chords().get((dy + body_reach) as usize).map(|c| c.1))
+                        .flatten()
+                })
+                .collect(),
+            count: disc.count() as f64,
+            sxx: disc.sum_dx2(),
+            sqq: disc.sum_q2(),
+            mean_r2: disc.mean_r2(),
+        };
+        let nan = f32::NAN;
+        let mut out = FootprintFit {
+            plane_m: vec![nan; n],
+            gradient_east: vec![nan; n],
+            gradient_north: vec![nan; n],
+            tilt_deg: vec![nan; n],
+            rms_m: vec![nan; n],
+            max_abs_residual_m: vec![nan; n],
+            body_max_residual_m: vec![nan; n],
+            curvature_per_m: vec![nan; n],
+        };
+        let reach = disc.reach();
+        let mut ring = PrefixRing::new(cols, 2 * reach + 1);
+        for r in 0..2 * reach {
+            ring.fill(&centred, cols, r);
+        }
+        let mut scratch = SpanScratch::new();
+        for row in reach..rows - reach {
+            ring.fill(&centred, cols, row + reach);
+            let mut start = reach;
+            while start < cols - reach {
+                let len = SPAN.min(cols - reach - start);
+                fit_span(&setup, &ring, (row, start, len), &mut scratch, &mut out);
+                start += len;
             }
-            let body_half = if dy.abs() <= body_reach {
-                body_chords
-                    .get((dy + body_reach) as usize)
-                    .map(|&(_, h)| h as isize)
-            } else {
-                None
-            };
-            for dx in -(half as isize)..=(half as isize) {
-                let start = (c0 as isize + dx) as usize;
-                let zs = &zrow[start..start + width];
-                let dxf = dx as f32;
-                let in_body = body_half.is_some_and(|h| dx.abs() <= h);
-                // Branch-free maxima over zipped slices, so that the loop vectorises.
-                let rows_iter = zs
-                    .iter()
-                    .zip(&base)
-                    .zip(&gx)
-                    .zip(hi.iter_mut().zip(lo.iter_mut()));
-                if in_body {
-                    for ((((&z, &b), &g), (h, l)), bh) in rows_iter.zip(body_hi.iter_mut()) {
-                        let r = z - b - g * dxf;
-                        *h = if r > *h { r } else { *h };
-                        *l = if r < *l { r } else { *l };
-                        *bh = if r > *bh { r } else { *bh };
+        }
+        out
+    }
+}
+
+/// Fits the `len` centres of row `row` from column `col0` on.
+#[inline(always)]
+fn fit_span(
+    setup: &FitSetup<'_>,
+    ring: &PrefixRing,
+    (row, col0, len): (usize, usize, usize),
+    s: &mut SpanScratch,
+    out: &mut FootprintFit,
+) {
+    let (s0, s1, s2) = (&mut s.s0[..len], &mut s.s1[..len], &mut s.s2[..len]);
+    let (sy, syy, sq) = (&mut s.sy[..len], &mut s.syy[..len], &mut s.sq[..len]);
+    let unknown = &mut s.unknown[..len];
+    s0.fill(0.0);
+    s1.fill(0.0);
+    s2.fill(0.0);
+    sy.fill(0.0);
+    syy.fill(0.0);
+    sq.fill(0.0);
+    unknown.fill(0);
+    // Moments: per chord the prefix differences over [c − half, c + half] for the centres
+    // c = col0 .. col0 + len, i.e. the prefix entries from c − half and from c + half + 1.
+    for &(dy, half) in setup.disc.chords() {
+        let pb = ring.start((row as isize + dy) as usize);
+        let (a, b) = (pb + col0 - half, pb + col0 + half + 1);
+        let dn = -(dy as f64); // north offset, cells
+        let dn2 = dn * dn;
+        let (z_lo, z_hi) = (&ring.z[a..a + len], &ring.z[b..b + len]);
+        let (c1_lo, c1_hi) = (&ring.z_col[a..a + len], &ring.z_col[b..b + len]);
+        let (c2_lo, c2_hi) = (&ring.z_col2[a..a + len], &ring.z_col2[b..b + len]);
+        let (q_lo, q_hi) = (&ring.z2[a..a + len], &ring.z2[b..b + len]);
+        let (u_lo, u_hi) = (&ring.unknown[a..a + len], &ring.unknown[b..b + len]);
+        for i in 0..len {
+            let seg0 = z_hi[i] - z_lo[i];
+            s0[i] += seg0;
+            s1[i] += c1_hi[i] - c1_lo[i];
+            s2[i] += c2_hi[i] - c2_lo[i];
+            sq[i] += q_hi[i] - q_lo[i];
+            sy[i] += dn * seg0;
+            syy[i] += dn2 * seg0;
+            unknown[i] += u_hi[i] - u_lo[i];
+        }
+    }
+    // The fit per centre: see the module docs.
+    let (count, sxx, cell) = (setup.count, setup.sxx, setup.cell_m);
+    let (value, east, north) = (&mut s.value[..len], &mut s.east[..len], &mut s.north[..len]);
+    let at0 = row * setup.cols + col0;
+    let mut any_known = false;
+    for i in 0..len {
+        let known = unknown[i] == 0;
+        any_known |= known;
+        let cf = (col0 + i) as f64;
+        // Σ z·dx and Σ z·(dx² + dy²) with dx = col − c.
+        let zdx = s1[i] - cf * s0[i];
+        let zr2 = s2[i] - 2.0 * cf * s1[i] + cf * cf * s0[i] + syy[i];
+        let c = s0[i] / count;
+        let (ax, ay) = (zdx / sxx, sy[i] / sxx); // m per cell
+        let e = (zr2 - setup.mean_r2 * s0[i]) / setup.sqq; // m per cell²
+        let rss = (sq[i] - count * c * c - sxx * (ax * ax + ay * ay)).max(0.0);
+        let (ge, gn) = (ax / cell, ay / cell);
+        let tilt = crate::hazard::slope::atan_non_negative((ge * ge + gn * gn).sqrt());
+        let known_or = |v: f64| if known { v as f32 } else { f32::NAN };
+        value[i] = known_or(c);
+        east[i] = ax as f32;
+        north[i] = ay as f32;
+        out.plane_m[at0 + i] = known_or(c + setup.offset_m);
+        out.gradient_east[at0 + i] = known_or(ge);
+        out.gradient_north[at0 + i] = known_or(gn);
+        out.tilt_deg[at0 + i] = known_or(tilt.to_degrees());
+        out.rms_m[at0 + i] = known_or((rss / count).sqrt());
+        out.curvature_per_m[at0 + i] = known_or(2.0 * e / (cell * cell));
+    }
+    if !any_known {
+        return;
+    }
+    residuals(setup, (row, col0, len), s);
+    for i in 0..len {
+        if s.value[i].is_finite() {
+            out.max_abs_residual_m[at0 + i] = s.hi[i].max(-s.lo[i]);
+            out.body_max_residual_m[at0 + i] = s.body_hi[i];
+        }
+    }
+}
+
+/// The largest and smallest residual from each centre's plane over the footprint, and the
+/// largest over the body disc, for the `len` centres of row `row` from column `col0` on
+/// (planes in `s.value`, `s.east`, `s.north`; results in `s.hi`, `s.lo`, `s.body_hi`). There
+/// is no shortcut for a maximum: every disc cell of every centre is visited, with the loops
+/// along the centres so that they vectorise.
+#[inline(always)]
+fn residuals(setup: &FitSetup<'_>, (row, col0, len): (usize, usize, usize), s: &mut SpanScratch) {
+    let (value, east, north) = (&s.value[..len], &s.east[..len], &s.north[..len]);
+    let base = &mut s.base[..len];
+    let (hi, lo, body_hi) = (&mut s.hi[..len], &mut s.lo[..len], &mut s.body_hi[..len]);
+    hi.fill(f32::NEG_INFINITY);
+    lo.fill(f32::INFINITY);
+    body_hi.fill(f32::NEG_INFINITY);
+    let cols = setup.cols;
+    for (&(dy, half), body) in setup.disc.chords().iter().zip(&setup.body_half) {
+        let rr = (row as isize + dy) as usize;
+        let zrow = &setup.centred[rr * cols..(rr + 1) * cols];
+        let half = half as isize;
+        let body = body.map_or(-1, |h| (h as isize).min(half));
+        // Each centre's plane at the chord's first cell.
+        let (dn, first) = (-(dy as f32), -(half as f32));
+        for i in 0..len {
+            base[i] = value[i] + north[i] * dn + east[i] * first;
+        }
+        // The chord's cells left of the body, under it, and right of it; each in groups of
+        // four per pass over the centres, so that the running values are loaded and stored
+        // once for four cells.
+        let ranges = if body >= 0 {
+            [
+                (-half, -body - 1, false),
+                (-body, body, true),
+                (body + 1, half, false),
+            ]
+        } else {
+            [(-half, half, false), (1, 0, false), (1, 0, false)]
+        };
+        for (from, to, in_body) in ranges {
+            let mut dx = from;
+            while dx <= to {
+                let z = &zrow[(col0 as isize + dx) as usize..];
+                let running = Running {
+                    base: &mut *base,
+                    east,
+                    hi: &mut *hi,
+                    lo: &mut *lo,
+                    body_hi: &mut *body_hi,
+                };
+                if to - dx >= 3 {
+                    match in_body {
+                        true => cells::<4, true>(z, running),
+                        false => cells::<4, false>(z, running),
                     }
+                    dx += 4;
                 } else {
-                    for (((&z, &b), &g), (h, l)) in rows_iter {
-                        let r = z - b - g * dxf;
-                        *h = if r > *h { r } else { *h };
-                        *l = if r < *l { r } else { *l };
+                    match in_body {
+                        true => cells::<1, true>(z, running),
+                        false => cells::<1, false>(z, running),
                     }
+                    dx += 1;
                 }
             }
         }
-        for i in 0..width {
-            if plane[i].is_finite() {
-                let at = row * cols + c0 + i;
-                out.max_abs_residual_m[at] = hi[i].max(-lo[i]);
-                out.body_max_residual_m[at] = body_hi[i];
+    }
+}
+
+/// The running values of [`residuals`], one entry per centre.
+struct Running<'a> {
+    /// The plane under the next cell (moved east by `east` a cell).
+    base: &'a mut [f32],
+    east: &'a [f32],
+    hi: &'a mut [f32],
+    lo: &'a mut [f32],
+    body_hi: &'a mut [f32],
+}
+
+/// Takes the next `K` cells of a chord into every centre's running values: `z[i + k]` is the
+/// `k`-th of them for centre `i`. `BODY`: the cells are under the body too.
+#[inline(always)]
+fn cells<const K: usize, const BODY: bool>(z: &[f32], run: Running<'_>) {
+    let len = run.base.len();
+    let (z, east) = (&z[..len + K - 1], &run.east[..len]);
+    let (base, hi, lo, body_hi) = (
+        &mut run.base[..len],
+        &mut run.hi[..len],
+        &mut run.lo[..len],
+        &mut run.body_hi[..len],
+    );
+    for i in 0..len {
+        let (mut p, mut h, mut l, mut bh) = (base[i], hi[i], lo[i], body_hi[i]);
+        for k in 0..K {
+            let r = z[i + k] - p;
+            h = if r > h { r } else { h };
+            l = if r < l { r } else { l };
+            if BODY {
+                bh = if r > bh { r } else { bh };
             }
+            p += east[i];
+        }
+        base[i] = p;
+        hi[i] = h;
+        lo[i] = l;
+        if BODY {
+            body_hi[i] = bh;
         }
     }
-    Ok(out)
 }
 
 /// Relief (height above the footprint's least-squares plane, m) at every cell with a height:
@@ -599,7 +776,12 @@ mod tests {
         assert!((f.gradient_north[at] + 0.05).abs() < 1e-5);
         let tilt = (0.1f64.hypot(0.05)).atan().to_degrees() as f32;
         assert!((f.tilt_deg[at] - tilt).abs() < 1e-3);
-        assert!(f.rms_m[at] < 1e-3 && f.max_abs_residual_m[at] < 1e-3);
+        assert!(
+            f.rms_m[at] < 1e-3 && f.max_abs_residual_m[at] < 1e-3,
+            "{} {}",
+            f.rms_m[at],
+            f.max_abs_residual_m[at]
+        );
         assert!(f.curvature_per_m[at].abs() < 1e-4);
         // The disc leaves the grid near the edge: unknown.
         assert!(f.tilt_deg[2 * g.cols + 25].is_nan());
@@ -627,6 +809,79 @@ mod tests {
                 "max"
             );
         }
+    }
+
+    /// Every centre of a rough grid with holes, wider than one span of the vectorised passes,
+    /// against brute-force least squares and a direct scan of the body disc.
+    #[test]
+    fn every_centre_matches_brute_force_across_spans_and_holes() {
+        let g = grid(24, SPAN + 37, 0.25);
+        let mut z: Vec<f32> = (0..g.len())
+            .map(|i| {
+                let (r, c) = ((i / g.cols) as f64, (i % g.cols) as f64);
+                (1700.0 + (0.9 * r).sin() * 0.3 + (0.41 * c).cos() * 0.5 + 0.01 * r * c
+                    - 0.002 * c * c) as f32
+            })
+            .collect();
+        z[11 * g.cols + 100] = f32::NAN;
+        z[3 * g.cols + SPAN + 5] = f32::INFINITY;
+        let (radius, body_radius) = (2.0, 1.2);
+        let f = fit(&z, &g, radius, body_radius).unwrap();
+        let disc = Disc::new(radius / g.cell_size_m);
+        let body = Disc::new(body_radius / g.cell_size_m);
+        let reach = disc.reach();
+        let mut checked = 0;
+        for row in 0..g.rows {
+            for col in 0..g.cols {
+                let at = row * g.cols + col;
+                let inside =
+                    row >= reach && col >= reach && row + reach < g.rows && col + reach < g.cols;
+                let whole = inside
+                    && disc.chords().iter().all(|&(dy, half)| {
+                        (-(half as isize)..=half as isize).all(|dx| {
+                            let r = (row as isize + dy) as usize;
+                            z[r * g.cols + (col as isize + dx) as usize].is_finite()
+                        })
+                    });
+                if !whole {
+                    assert!(f.tilt_deg[at].is_nan() && f.max_abs_residual_m[at].is_nan());
+                    continue;
+                }
+                let [c, ge, gn, rms, maxabs] = brute(&z, &g, row, col, radius);
+                assert!(
+                    (f64::from(f.plane_m[at]) - c).abs() < 1e-3,
+                    "plane at {row},{col}"
+                );
+                assert!((f64::from(f.gradient_east[at]) - ge).abs() < 1e-5, "ge");
+                assert!((f64::from(f.gradient_north[at]) - gn).abs() < 1e-5, "gn");
+                assert!(
+                    (f64::from(f.rms_m[at]) - rms).abs() < 1e-3,
+                    "rms at {row},{col}"
+                );
+                let got = f64::from(f.max_abs_residual_m[at]);
+                assert!(
+                    (got - maxabs).abs() < 1e-3,
+                    "max at {row},{col}: {got} vs {maxabs}"
+                );
+                // The body disc's highest residual, directly.
+                let mut body_hi = f64::NEG_INFINITY;
+                for &(dy, half) in body.chords() {
+                    for dx in -(half as isize)..=half as isize {
+                        let (r, cc) = ((row as isize + dy) as usize, (col as isize + dx) as usize);
+                        let (e, n) = (dx as f64 * 0.25, -(dy as f64) * 0.25);
+                        let res = f64::from(z[r * g.cols + cc]) - (c + ge * e + gn * n);
+                        body_hi = body_hi.max(res);
+                    }
+                }
+                let got = f64::from(f.body_max_residual_m[at]);
+                assert!(
+                    (got - body_hi).abs() < 1e-3,
+                    "body at {row},{col}: {got} vs {body_hi}"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 2000, "{checked}");
     }
 
     #[test]

@@ -299,6 +299,27 @@ fn probability(margin: f64, sigma: f64) -> f64 {
 /// away along rows, columns and diagonals, and the knight's moves) beyond what a `max_tilt`
 /// slope gives over that distance, m (0 when none; NaN on an unknown cell).
 fn steps(z: &[f32], g: &GridGeometry, tan_tilt: f64) -> Vec<f32> {
+    crate::simd::widest(Steps { z, g, tan_tilt })
+}
+
+/// [`steps`], run with the widest vectors ([`crate::simd`]).
+struct Steps<'a> {
+    z: &'a [f32],
+    g: &'a GridGeometry,
+    tan_tilt: f64,
+}
+
+impl crate::simd::Kernel for Steps<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        steps_kernel(self.z, self.g, self.tan_tilt)
+    }
+}
+
+#[inline(always)]
+fn steps_kernel(z: &[f32], g: &GridGeometry, tan_tilt: f64) -> Vec<f32> {
     let (rows, cols) = (g.rows, g.cols);
     let straight = (g.cell_size_m * tan_tilt) as f32;
     let diagonal = (g.cell_size_m * std::f64::consts::SQRT_2 * tan_tilt) as f32;
@@ -478,7 +499,20 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
     // several on one cell); farther ones at their nearest cell.
     let bilinear_legs = lander.footprint_radius_m < 2.0 * cell;
     let sxx_m = (disc.sum_dx2() * cell * cell).max(f64::MIN_POSITIVE);
+    // Four legs at their nearest cells: the first yaw's (tan, strain) for a whole row at once
+    // (most cells that get this far rest within the limits there); the others per cell.
+    let by_row = !bilinear_legs && lander.leg_count == 4;
+    let mut row_rest = vec![(vec![f64::NAN; g.cols], vec![f64::NAN; g.cols])];
     for i in 0..n {
+        if by_row && i % g.cols == 0 {
+            crate::simd::widest(LegRows {
+                stencil: &stencil,
+                lander,
+                layers: &layers,
+                row: i / g.cols,
+                out: &mut row_rest,
+            });
+        }
         let tilt = layers.fit.tilt_deg[i];
         if !tilt.is_finite() {
             layers.counts.unknown += 1;
@@ -523,6 +557,20 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
         let mut best: Option<(f64, f64, f64, f64)> = None; // (worst, yaw, tan, strain)
         let mut heights = [0.0f64; legs::MAX_LEGS];
         for (k, (yaw, offsets)) in stencil.yaws().iter().enumerate() {
+            if by_row && k == 0 {
+                let (tan, strain) = (row_rest[k].0[i % g.cols], row_rest[k].1[i % g.cols]);
+                if !(tan.is_finite() && strain.is_finite()) {
+                    continue;
+                }
+                let worst = (tan / tan_tilt).max(strain);
+                if best.is_none_or(|b| worst < b.0) {
+                    best = Some((worst, *yaw, tan, strain));
+                }
+                if worst <= QUICK_ENOUGH {
+                    break;
+                }
+                continue;
+            }
             let mut known = true;
             for (slot, &(dr, dc, e, n)) in heights.iter_mut().zip(offsets) {
                 let (rr, cc) = (row + dr, col + dc);
@@ -577,6 +625,41 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
         }
     }
     Ok(layers)
+}
+
+/// The first yaws' (tan, strain) for the cells of one row ([`legs::LegStencil::rest_row`]),
+/// one entry of `out` per yaw, run with the widest vectors ([`crate::simd`]).
+struct LegRows<'a> {
+    stencil: &'a legs::LegStencil,
+    lander: &'a LanderModel,
+    layers: &'a HazardLayers,
+    row: usize,
+    out: &'a mut [(Vec<f64>, Vec<f64>)],
+}
+
+impl crate::simd::Kernel for LegRows<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let (g, fit) = (&self.layers.geometry, &self.layers.fit);
+        let row = self.row * g.cols..(self.row + 1) * g.cols;
+        let plane = legs::RowPlanes {
+            centre_m: &fit.plane_m[row.clone()],
+            gradient_east: &fit.gradient_east[row.clone()],
+            gradient_north: &fit.gradient_north[row],
+        };
+        for (k, (tan, strain)) in self.out.iter_mut().enumerate() {
+            let pads = (self.layers.pad_height_m.as_slice(), g.rows, g.cols);
+            let done = self
+                .stencil
+                .rest_row(k, self.lander, pads, self.row, &plane, (tan, strain));
+            if done.is_none() {
+                tan.fill(f64::NAN);
+                strain.fill(f64::NAN);
+            }
+        }
+    }
 }
 
 #[cfg(test)]

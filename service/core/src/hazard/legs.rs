@@ -38,6 +38,15 @@ impl LegContact {
     }
 }
 
+/// The terrain planes of one grid row's cells ([`LegStencil::rest_row`]): height at each
+/// centre and gradient (NaN where unknown).
+#[derive(Debug, Clone, Copy)]
+pub struct RowPlanes<'a> {
+    pub centre_m: &'a [f32],
+    pub gradient_east: &'a [f32],
+    pub gradient_north: &'a [f32],
+}
+
 /// The terrain plane fitted over the footprint: height at the centre and gradient.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TerrainPlane {
@@ -161,6 +170,94 @@ impl LegStencil {
             strain = strain.max(step.abs());
         }
         Some((tan, strain / lander.max_step_m))
+    }
+
+    /// [`LegStencil::rest`] for a whole grid row at once (four legs only; None otherwise):
+    /// (tan of the resting tilt, strain) at yaw `k` for every cell of row `row`, with the pads
+    /// at their nearest cells of `pad_height_m` and each cell's terrain plane from `plane`.
+    /// NaN where a pad is unknown or off the grid. The same arithmetic as `rest`, on the pad
+    /// heights relative to the cell's plane centre (the gradient does not change), in loops
+    /// along the row that vectorise.
+    #[inline(always)]
+    pub fn rest_row(
+        &self,
+        k: usize,
+        lander: &LanderModel,
+        (pad_height_m, rows, cols): (&[f32], usize, usize),
+        row: usize,
+        plane: &RowPlanes<'_>,
+        out: (&mut [f64], &mut [f64]),
+    ) -> Option<()> {
+        let ((_, legs), planes) = (self.yaws.get(k)?, self.square.get(k)?);
+        let [l0, l1, l2, l3] = legs.as_slice() else {
+            return None;
+        };
+        let legs = [*l0, *l1, *l2, *l3];
+        let (tan_out, strain_out) = out;
+        let (tan_out, strain_out) = (tan_out.get_mut(..cols)?, strain_out.get_mut(..cols)?);
+        tan_out.fill(f64::NAN);
+        strain_out.fill(f64::NAN);
+        // The columns whose four pads lie on the grid, and each pad's row slice there.
+        let mut lo = 0usize;
+        let mut hi = cols;
+        for &(dr, dc, _, _) in &legs {
+            let rr = row as isize + dr;
+            if rr < 0 || rr >= rows as isize {
+                return Some(());
+            }
+            lo = lo.max((-dc).max(0) as usize);
+            hi = hi.min((cols as isize - dc.max(0)).max(0) as usize);
+        }
+        if hi <= lo {
+            return Some(());
+        }
+        let len = hi - lo;
+        let pad = |j: usize| -> Option<&[f32]> {
+            let (dr, dc, _, _) = legs[j];
+            let start = (row as isize + dr) as usize * cols + (lo as isize + dc) as usize;
+            pad_height_m.get(start..start + len)
+        };
+        let (p0, p1, p2, p3) = (pad(0)?, pad(1)?, pad(2)?, pad(3)?);
+        let centre = plane.centre_m.get(lo..hi)?;
+        let (ge, gn) = (
+            plane.gradient_east.get(lo..hi)?,
+            plane.gradient_north.get(lo..hi)?,
+        );
+        let (tan_out, strain_out) = (&mut tan_out[lo..hi], &mut strain_out[lo..hi]);
+        let inv_step = 1.0 / lander.max_step_m;
+        let [a, b, c, d] = planes;
+        let grad2 = |m: &[[f64; 4]; 2], h: &[f64; 4]| {
+            let gx = m[0][0] * h[0] + m[0][1] * h[1] + m[0][2] * h[2] + m[0][3] * h[3];
+            let gy = m[1][0] * h[0] + m[1][1] * h[1] + m[1][2] * h[2] + m[1][3] * h[3];
+            gx * gx + gy * gy
+        };
+        for i in 0..len {
+            let c0 = f64::from(centre[i]);
+            let h = [
+                f64::from(p0[i]) - c0,
+                f64::from(p1[i]) - c0,
+                f64::from(p2[i]) - c0,
+                f64::from(p3[i]) - c0,
+            ];
+            // The higher diagonal carries the lander; it rocks between its two triangles.
+            let first = h[0] + h[2] >= h[1] + h[3];
+            let (ta, tb) = (
+                grad2(a, &h).max(grad2(b, &h)),
+                grad2(c, &h).max(grad2(d, &h)),
+            );
+            let tan = if first { ta } else { tb }.sqrt();
+            let (gx, gy) = (f64::from(ge[i]), f64::from(gn[i]));
+            let mut strain = 0.0f64;
+            for (hj, &(_, _, e, n)) in h.iter().zip(&legs) {
+                let step = (hj - (gx * e + gy * n)).abs();
+                strain = if step > strain { step } else { strain };
+            }
+            // An unknown pad (NaN) leaves NaN in both.
+            let unknown = !h.iter().all(|v| v.is_finite());
+            tan_out[i] = if unknown { f64::NAN } else { tan };
+            strain_out[i] = if unknown { f64::NAN } else { strain * inv_step };
+        }
+        Some(())
     }
 
     /// The yaws, with their legs' (row, col, east m, north m) offsets.

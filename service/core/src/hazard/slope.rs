@@ -97,6 +97,39 @@ pub fn horn_slope_deg_into(
 ) -> Result<(), SlopeError> {
     let cols = checked_shape(elevation_m, geometry)?;
     check_output("slope_deg", slope_deg, geometry)?;
+    crate::simd::widest(HornSlope {
+        elevation_m,
+        geometry,
+        slope_deg,
+        cols,
+    });
+    Ok(())
+}
+
+/// [`horn_slope_deg_into`] on checked input, run with the widest vectors ([`crate::simd`]).
+struct HornSlope<'a> {
+    elevation_m: &'a [f32],
+    geometry: &'a GridGeometry,
+    slope_deg: &'a mut [f32],
+    cols: usize,
+}
+
+impl crate::simd::Kernel for HornSlope<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        horn_slope_kernel(self.elevation_m, self.geometry, self.slope_deg, self.cols);
+    }
+}
+
+#[inline(always)]
+fn horn_slope_kernel(
+    elevation_m: &[f32],
+    geometry: &GridGeometry,
+    slope_deg: &mut [f32],
+    cols: usize,
+) {
     let inv_8s = 1.0 / (8.0 * geometry.cell_size_m);
     let n = cols - 2;
     let rows = geometry.rows;
@@ -128,7 +161,6 @@ pub fn horn_slope_deg_into(
             *o = slope_deg_of(*t);
         }
     }
-    Ok(())
 }
 
 /// Horn gradient of `elevation_m`: (`dz/dx` east, `dz/dy` north), dimensionless (m per m),
@@ -366,7 +398,7 @@ const ATAN_POLY: [f64; 9] = [
 /// than Horner's). The ranges are chosen with 0/1 factors rather than `if`, which the compiler
 /// may turn into a branch and then not vectorise.
 #[inline(always)]
-fn atan_non_negative(t: f64) -> f64 {
+pub(crate) fn atan_non_negative(t: f64) -> f64 {
     let q = f64::from(u8::from(t > TAN_PI_8));
     let big = f64::from(u8::from(t > TAN_3PI_8));
     let p = 1.0 - big;
