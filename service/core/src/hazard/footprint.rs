@@ -617,15 +617,29 @@ pub fn relief(
         .map(|(&z, &p)| z - p)
         .collect();
     let need = disc.count().div_ceil(4).max(3);
+    let reach = disc.reach();
+    // The clipped disc's sums come from per-row prefix sums of the known cells (a ring of the
+    // 2·reach + 1 rows around the current one): O(chords) a cell rather than O(disc).
+    let mut ring = KnownPrefixRing::new(cols, 2 * reach + 1);
+    let mut filled = 0; // rows 0..filled are in the ring
     for row in 0..rows {
-        for col in 0..cols {
+        let fallback = |col: usize| {
             let i = row * cols + col;
-            let zi = elevation_m[i];
-            if !zi.is_finite() || plane_m.get(i).is_some_and(|p| p.is_finite()) {
-                continue;
-            }
-            // Normal equations of z = c + a·dx + b·dy over the known cells, heights relative
-            // to the centre's.
+            elevation_m[i].is_finite() && !plane_m.get(i).is_some_and(|p| p.is_finite())
+        };
+        if !(0..cols).any(fallback) {
+            continue;
+        }
+        let last = (row + reach + 1).min(rows);
+        for r in filled.max(row.saturating_sub(reach))..last {
+            ring.fill(elevation_m, cols, r);
+        }
+        filled = filled.max(last);
+        for col in (0..cols).filter(|&c| fallback(c)) {
+            let zi = f64::from(elevation_m[row * cols + col]);
+            let cf = col as f64;
+            // Σ over the known cells of the clipped disc of 1, dx, dn, dx², dn², dx·dn, and of
+            // z, z·dx, z·dn (dx = col' − col, dn the north offset).
             let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) =
                 (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
             let (mut sz, mut sxz, mut syz) = (0.0f64, 0.0, 0.0);
@@ -634,39 +648,101 @@ pub fn relief(
                 if rr < 0 || rr >= rows as isize {
                     continue;
                 }
-                for dx in -(half as isize)..=(half as isize) {
-                    let cc = col as isize + dx;
-                    if cc < 0 || cc >= cols as isize {
-                        continue;
-                    }
-                    let zj = elevation_m[rr as usize * cols + cc as usize];
-                    if !zj.is_finite() {
-                        continue;
-                    }
-                    let (x, y, z) = (dx as f64, -(dy as f64), f64::from(zj) - f64::from(zi));
-                    n += 1.0;
-                    sx += x;
-                    sy += y;
-                    sxx += x * x;
-                    syy += y * y;
-                    sxy += x * y;
-                    sz += z;
-                    sxz += x * z;
-                    syz += y * z;
-                }
+                let (a, b) = (col.saturating_sub(half), (col + half + 1).min(cols));
+                let p = ring.start(rr as usize);
+                let seg = |v: &[f64]| v[p + b] - v[p + a];
+                let (cnt, mc, mc2) = (seg(&ring.known), seg(&ring.col), seg(&ring.col2));
+                let (zs, zc) = (seg(&ring.z), seg(&ring.z_col));
+                let dn = -(dy as f64);
+                let mdx = mc - cf * cnt;
+                n += cnt;
+                sx += mdx;
+                sy += dn * cnt;
+                sxx += mc2 - 2.0 * cf * mc + cf * cf * cnt;
+                syy += dn * dn * cnt;
+                sxy += dn * mdx;
+                sz += zs;
+                sxz += zc - cf * zs;
+                syz += dn * zs;
             }
             if (n as usize) < need {
                 continue;
             }
+            // Heights relative to the centre's.
+            let (sz, sxz, syz) = (sz - n * zi, sxz - zi * sx, syz - zi * sy);
             let m = nalgebra::Matrix3::new(n, sx, sy, sx, sxx, sxy, sy, sxy, syy);
             let rhs = nalgebra::Vector3::new(sz, sxz, syz);
             if let Some(sol) = m.lu().solve(&rhs) {
                 // The plane at the centre, relative to the centre's height: relief = −c.
-                out[i] = (-sol[0]) as f32;
+                out[row * cols + col] = (-sol[0]) as f32;
             }
         }
     }
     Ok(out)
+}
+
+/// Per-row prefix sums (cols + 1 entries a row) over the known cells of 1, col, col², z and
+/// z·col, for [`relief`]: a ring of rows, row `r` in slot `r mod slots`.
+struct KnownPrefixRing {
+    stride: usize,
+    slots: usize,
+    known: Vec<f64>,
+    col: Vec<f64>,
+    col2: Vec<f64>,
+    z: Vec<f64>,
+    z_col: Vec<f64>,
+}
+
+impl KnownPrefixRing {
+    fn new(cols: usize, slots: usize) -> KnownPrefixRing {
+        let stride = cols + 1;
+        let z = vec![0.0; slots * stride];
+        KnownPrefixRing {
+            stride,
+            slots,
+            known: z.clone(),
+            col: z.clone(),
+            col2: z.clone(),
+            z_col: z.clone(),
+            z,
+        }
+    }
+
+    /// Index of row `row`'s entry 0.
+    fn start(&self, row: usize) -> usize {
+        (row % self.slots) * self.stride
+    }
+
+    /// Sums DEM row `row` into its slot.
+    fn fill(&mut self, elevation_m: &[f32], cols: usize, row: usize) {
+        let base = self.start(row);
+        let (mut k, mut c1, mut c2, mut s, mut sc) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for v in [
+            &mut self.known,
+            &mut self.col,
+            &mut self.col2,
+            &mut self.z,
+            &mut self.z_col,
+        ] {
+            v[base] = 0.0;
+        }
+        for (col, &v) in elevation_m[row * cols..(row + 1) * cols].iter().enumerate() {
+            if v.is_finite() {
+                let (c, z) = (col as f64, f64::from(v));
+                k += 1.0;
+                c1 += c;
+                c2 += c * c;
+                s += z;
+                sc += z * c;
+            }
+            let at = base + col + 1;
+            self.known[at] = k;
+            self.col[at] = c1;
+            self.col2[at] = c2;
+            self.z[at] = s;
+            self.z_col[at] = sc;
+        }
+    }
 }
 
 /// The largest value within a disc of `radius_m` around every cell (NaN where the disc holds
@@ -943,6 +1019,70 @@ mod tests {
             "a plane has no relief: {}",
             r[2 * 40 + 5]
         );
+    }
+
+    /// Relief where the footprint is clipped (edges, holes) against a direct least-squares fit
+    /// over the known cells of the clipped disc.
+    #[test]
+    fn clipped_relief_matches_a_direct_fit() {
+        let g = grid(30, 41, 0.1);
+        let mut z: Vec<f32> = (0..g.len())
+            .map(|i| {
+                let (r, c) = ((i / g.cols) as f64, (i % g.cols) as f64);
+                (900.0 + 0.02 * c - 0.01 * r + 0.05 * (0.7 * r).sin() * (0.3 * c).cos()) as f32
+            })
+            .collect();
+        for &(r, c) in &[(15, 20), (15, 21), (16, 20), (4, 30), (25, 5)] {
+            z[r * g.cols + c] = f32::NAN;
+        }
+        let radius = 1.0;
+        let f = fit(&z, &g, radius, 0.5).unwrap();
+        let r = relief(&z, &g, radius, &f.plane_m).unwrap();
+        let disc = Disc::new(radius / g.cell_size_m);
+        let mut checked = 0;
+        for row in 0..g.rows {
+            for col in 0..g.cols {
+                let i = row * g.cols + col;
+                if !z[i].is_finite() || f.plane_m[i].is_finite() {
+                    continue;
+                }
+                let mut pts = Vec::new();
+                for &(dy, half) in disc.chords() {
+                    for dx in -(half as isize)..=half as isize {
+                        let (rr, cc) = (row as isize + dy, col as isize + dx);
+                        if rr < 0 || cc < 0 || rr >= g.rows as isize || cc >= g.cols as isize {
+                            continue;
+                        }
+                        let zj = z[rr as usize * g.cols + cc as usize];
+                        if zj.is_finite() {
+                            pts.push((dx as f64, -(dy as f64), f64::from(zj) - f64::from(z[i])));
+                        }
+                    }
+                }
+                if pts.len() < disc.count().div_ceil(4).max(3) {
+                    assert!(r[i].is_nan(), "too few cells at {row},{col}");
+                    continue;
+                }
+                let a = nalgebra::DMatrix::from_fn(pts.len(), 3, |k, j| match j {
+                    0 => 1.0,
+                    1 => pts[k].0,
+                    _ => pts[k].1,
+                });
+                let b = nalgebra::DVector::from_iterator(pts.len(), pts.iter().map(|p| p.2));
+                let x = (a.transpose() * &a)
+                    .lu()
+                    .solve(&(a.transpose() * &b))
+                    .unwrap();
+                let want = -x[0];
+                assert!(
+                    (f64::from(r[i]) - want).abs() < 1e-4,
+                    "relief at {row},{col}: {} vs {want}",
+                    r[i]
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 300, "{checked}");
     }
 
     #[test]
