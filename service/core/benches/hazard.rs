@@ -70,6 +70,8 @@ fn dem() -> (Vec<f32>, GridGeometry) {
 }
 
 fn bench(c: &mut Criterion) {
+    // As the binaries do (see pinpoint_core::memory).
+    pinpoint_core::memory::keep_freed_memory();
     let (z, g) = dem();
     let lander = LanderModel::default();
     let sun = SunDirection {

@@ -10,10 +10,12 @@
 //! - [`hazard`]: hazard layers, safety and landing sites from a DEM.
 //! - [`planning`]: rover traversability and egress paths.
 //! - [`vision`]: optical flow, surface velocity and time to contact from the camera.
+//! - [`memory`]: the allocator policy binaries set for the large per-assessment buffers.
 //! - [`simd`]: the vector instructions hot kernels run with, picked at run time.
 
 pub mod frame;
 pub mod hazard;
+pub mod memory;
 pub mod planning;
 pub mod sensor;
 pub mod simd;

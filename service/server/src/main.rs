@@ -91,6 +91,7 @@ async fn termination() {
 }
 
 fn main() -> ExitCode {
+    let keeps_memory = pinpoint_core::memory::keep_freed_memory();
     let args = Args::parse();
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -98,6 +99,9 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
+    if !keeps_memory {
+        tracing::debug!("the allocator keeps its own policy for large buffers (not glibc)");
+    }
     let config = match effective_config(&args) {
         Ok(c) => c,
         Err(e) => {
