@@ -10,6 +10,10 @@
 //! rock or a hole under that leg. The strain on a leg is |step| / `max_step_m` (the stroke the
 //! leg can absorb): a leg is over-strained above 1.
 
+// `LegStencil::rest_row` indexes row slices it has cut to one length and a leg array of four;
+// no index comes from input values.
+#![allow(clippy::indexing_slicing)]
+
 use crate::hazard::LanderModel;
 
 /// Most legs a model may have ([`LanderModel::validate`]).
