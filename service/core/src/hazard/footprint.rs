@@ -12,10 +12,19 @@
 //! bowl). The residual sum of squares of the plane is Σz² − n·c² − Σdx²·(gx² + gy²).
 //!
 //! The moments come from per-row prefix sums of z, z·col, z·col², z² and of the unknown cells:
-//! a disc is a stack of row chords, so each centre costs O(radius) additions, and the loops run
-//! along whole rows of centres (vectorised). The maximum residual has no such shortcut: it is a
-//! direct pass over the disc for every centre, again along rows of centres so that it
-//! vectorises, O(N·radius²).
+//! a disc is a stack of row chords, so each centre costs O(radius) additions. Only the
+//! 2·radius + 1 prefix rows the current row of centres reads are kept (a ring: each DEM row is
+//! summed once, and the ring stays in the second-level cache). The maximum residual has no
+//! such shortcut: it is a direct pass over the disc for every centre, O(N·radius²). Both run
+//! over spans of [`SPAN`] centres of a row, whose running sums and maxima stay in the
+//! first-level cache, with the loops along the centres so that they vectorise; the residual
+//! pass takes four disc cells per sweep over the span (the running values loaded and stored
+//! once for four), and all of it is compiled for the widest vectors the CPU has
+//! ([`crate::simd`]).
+//!
+//! Measured (1024² at 0.25 m, a 2 m footprint: 201 cells, one core of the 2-core dev VM,
+//! AVX-512): the fit 142 → 66-77 ms, of which the residual pass about 31 ms and the moments
+//! about 22 ms.
 //!
 //! A footprint with any unknown (NaN) cell, or one that leaves the grid, is unknown: every
 //! layer is NaN there.
