@@ -16,7 +16,7 @@
 //! 2·radius + 1 prefix rows the current row of centres reads are kept (a ring: each DEM row is
 //! summed once, and the ring stays in the second-level cache). The maximum residual has no
 //! such shortcut: it is a direct pass over the disc for every centre, O(N·radius²). Both run
-//! over spans of [`SPAN`] centres of a row, whose running sums and maxima stay in the
+//! over spans of `SPAN` centres of a row, whose running sums and maxima stay in the
 //! first-level cache, with the loops along the centres so that they vectorise; the residual
 //! pass takes four disc cells per sweep over the span (the running values loaded and stored
 //! once for four), and all of it is compiled for the widest vectors the CPU has
