@@ -15,6 +15,17 @@
 //! the map is not known, so it casts no shadow; an unknown cell casts none either and is itself
 //! neither lit nor shadowed (NaN).
 //!
+//! The sweep is vectorised along each line: a line depends only on the line toward the sun,
+//! and the ray's crossing `pos + minor` has the same whole-cell offset for almost every
+//! position, so each position reads the two cells at a fixed offset from a line padded with
+//! −∞ (the outside) and every case of the description becomes a select, in the same f64
+//! arithmetic. The few positions whose offset differs (by the rounding of `pos + minor`), or
+//! whose crossing is exactly the first cell from outside, are redone one by one as described.
+//! When the lines are columns, 32 of them at a time are gathered into contiguous lines and
+//! the answers scattered back. Measured at 1024² (the hazard bench, release, one core, sun
+//! at 135° / 15°, lines along columns, AVX2): about 3.5 ms (about 2.2 ms when the lines are
+//! rows), from about 22 ms cell by cell.
+//!
 //! # Power
 //!
 //! The panel's normal is given in the body frame (azimuth from body +x counterclockwise,
@@ -23,8 +34,9 @@
 //! takes map up to the resting plane's normal. Power is `max(0, n·s)` per unit of sunlight,
 //! 0 in shadow.
 
-// Every index is a cell of the grid: neighbours are checked against the grid's extent before
-// they are read.
+// Every index is a cell of the grid or of a line of it (padded by `PAD` cells at each end, or
+// gathered `BLOCK` at a time); neighbours are checked against the line's extent or read from
+// the padding.
 #![allow(clippy::indexing_slicing)]
 
 use nalgebra::{Rotation3, Unit, Vector3};
@@ -90,10 +102,6 @@ pub fn shadows(
     // Toward the sun, in cells: +col is east, +row is south.
     let (dc, dr) = (s.x, -s.y);
     let tan_el = sun.elevation_deg.to_radians().tan();
-    let cell = geometry.cell_size_m;
-    let mut horizon = vec![f64::NEG_INFINITY; rows * cols];
-    let z = |i: usize| f64::from(elevation_m[i]);
-
     let along_cols = dc.abs() >= dr.abs();
     // One step toward the sun moves `major` whole lines and `minor` (fractional) the other way.
     let (major, minor) = if along_cols {
@@ -101,78 +109,279 @@ pub fn shadows(
     } else {
         (dr.signum(), dc / dr.abs().max(1e-300))
     };
-    let drop = cell * (1.0 + minor * minor).sqrt() * tan_el;
-    let (lines, len) = if along_cols {
-        (cols, rows)
-    } else {
-        (rows, cols)
-    };
-    let index = |line: usize, pos: usize| {
-        if along_cols {
-            pos * cols + line
-        } else {
-            line * cols + pos
-        }
-    };
-    // Sweep from the sun's side: the line toward the sun is done first.
-    let order: Box<dyn Iterator<Item = usize>> = if major > 0.0 {
-        Box::new((0..lines).rev())
-    } else {
-        Box::new(0..lines)
-    };
-    for line in order {
-        let upsun = line as isize + major as isize;
+    let drop = geometry.cell_size_m * (1.0 + minor * minor).sqrt() * tan_el;
+    if drop.is_nan() {
+        // No usable sun (non-finite angles): every horizon loses to the cell itself.
+        return Some(
+            elevation_m
+                .iter()
+                .map(|z| if z.is_finite() { 1.0 } else { f32::NAN })
+                .collect(),
+        );
+    }
+    let sweep = Sweep::new(
+        if along_cols { rows } else { cols },
+        minor,
+        drop,
+        major > 0.0,
+    );
+    Some(shadows_dispatch(
+        elevation_m,
+        rows,
+        cols,
+        along_cols,
+        &sweep,
+    ))
+}
+
+/// Cells of -∞ padding each end of a horizon line, so that the line toward the sun can be
+/// read at any offset the sun gives (at most 2 cells beyond an end).
+const PAD: usize = 2;
+
+/// Columns gathered at once when the lines run down columns: two cache lines of f32.
+const BLOCK: usize = 32;
+
+/// f32s in a cache line.
+const LINE: usize = 16;
+
+/// What every line of a sweep shares: where, along the line toward the sun, each position's
+/// ray crosses it.
+struct Sweep {
+    /// Positions along a line.
+    len: usize,
+    /// The ray from position `pos` crosses the line toward the sun at `pos + minor`.
+    minor: f64,
+    /// How far the horizon drops over one step toward the sun, m.
+    drop: f64,
+    /// Whether the line toward the sun has the next higher index.
+    backward: bool,
+    /// The offset, into the padded line toward the sun, of the lower of the two cells most
+    /// positions interpolate between, and each position's weight of the upper one.
+    offset: usize,
+    frac: Vec<f64>,
+    /// Positions whose crossing does not fit that pattern (the offset differs, by rounding
+    /// of `pos + minor`, or the crossing is exactly the line's first cell from outside):
+    /// these are done one by one, exactly as in the scalar description.
+    exceptions: Vec<usize>,
+}
+
+impl Sweep {
+    fn new(len: usize, minor: f64, drop: f64, backward: bool) -> Sweep {
+        let mut frac = Vec::with_capacity(len);
+        let mut count = [0usize; 4];
+        let mut offsets = Vec::with_capacity(len);
         for pos in 0..len {
-            let i = index(line, pos);
-            let own = z(i);
+            let at = pos as f64 + minor;
+            let lo = at.floor();
+            frac.push(at - lo);
+            // |minor| ≤ 1, so lo − pos is in −2..=1.
+            let offset = (lo - pos as f64) as i64;
+            offsets.push(offset);
+            if let Some(c) = usize::try_from(offset + 2)
+                .ok()
+                .and_then(|o| count.get_mut(o))
+            {
+                *c += 1;
+            }
+        }
+        let best = (0..4).max_by_key(|&o| count[o]).unwrap_or(2);
+        let exceptions = (0..len)
+            .filter(|&pos| {
+                let lo = pos as i64 + offsets[pos];
+                offsets[pos] != best as i64 - 2 || (lo == -1 && frac[pos] == 0.0)
+            })
+            .collect();
+        Sweep {
+            len,
+            minor,
+            drop,
+            backward,
+            offset: best + PAD - 2,
+            frac,
+            exceptions,
+        }
+    }
+
+    /// One line: its horizon `next` (padded) and lit state `out` from its elevations `z` and
+    /// the horizon `prev` (padded) of the line toward the sun (all -∞ beyond the map).
+    #[inline(always)]
+    fn line(&self, z: &[f32], prev: &[f64], next: &mut [f64], out: &mut [f32], upsun: bool) {
+        let len = self.len;
+        let a_line = &prev[self.offset..self.offset + len];
+        let b_line = &prev[self.offset + 1..self.offset + 1 + len];
+        let drop = self.drop;
+        // No branches: each of the scalar description's cases is a select. Horizons are
+        // never NaN, so comparisons stand in for max.
+        for (((((o, h), &z), &a), &b), &frac) in out
+            .iter_mut()
+            .zip(&mut next[PAD..PAD + len])
+            .zip(z)
+            .zip(a_line)
+            .zip(b_line)
+            .zip(&self.frac)
+        {
+            let own = f64::from(z);
+            let known = own.is_finite();
+            let base = if known { own } else { f64::NEG_INFINITY };
+            let lerp = a + (b - a) * frac;
+            let higher = if a > b { a } else { b };
+            let both = a.is_finite() && b.is_finite();
+            let up = if frac > 0.0 {
+                if both { lerp } else { higher }
+            } else {
+                a
+            };
+            let cand = up - drop;
+            let horizon = if cand > base { cand } else { base };
+            *h = horizon;
+            *o = if !known {
+                f32::NAN
+            } else if horizon <= own + SHADOW_TOLERANCE_M {
+                1.0
+            } else {
+                0.0
+            };
+        }
+        if !upsun {
+            return;
+        }
+        let toward = &prev[PAD..PAD + len];
+        for &pos in &self.exceptions {
+            let own = f64::from(z[pos]);
             let mut h = if own.is_finite() {
                 own
             } else {
                 f64::NEG_INFINITY
             };
-            if (0..lines as isize).contains(&upsun) {
-                let at = pos as f64 + minor;
-                let lo = at.floor();
-                let frac = at - lo;
-                let sample = |p: f64| -> Option<f64> {
-                    if p < 0.0 || p >= len as f64 {
-                        return None;
-                    }
-                    Some(horizon[index(upsun as usize, p as usize)])
-                };
-                let up = match (sample(lo), sample(lo + 1.0)) {
-                    (Some(a), Some(b)) if frac > 0.0 => {
-                        if a.is_finite() && b.is_finite() {
-                            Some(a + (b - a) * frac)
-                        } else {
-                            Some(a.max(b))
-                        }
-                    }
-                    (Some(a), _) => Some(a),
-                    (None, Some(b)) => Some(b),
-                    (None, None) => None,
-                };
-                if let Some(u) = up {
-                    h = h.max(u - drop);
+            let at = pos as f64 + self.minor;
+            let lo = at.floor();
+            let frac = at - lo;
+            let sample = |p: f64| -> Option<f64> {
+                if p < 0.0 || p >= len as f64 {
+                    return None;
                 }
+                Some(toward[p as usize])
+            };
+            let up = match (sample(lo), sample(lo + 1.0)) {
+                (Some(a), Some(b)) if frac > 0.0 => {
+                    if a.is_finite() && b.is_finite() {
+                        Some(a + (b - a) * frac)
+                    } else {
+                        Some(a.max(b))
+                    }
+                }
+                (Some(a), _) => Some(a),
+                (None, Some(b)) => Some(b),
+                (None, None) => None,
+            };
+            if let Some(u) = up {
+                h = h.max(u - drop);
             }
-            horizon[i] = h;
+            next[PAD + pos] = h;
+            out[pos] = if !own.is_finite() {
+                f32::NAN
+            } else if h <= own + SHADOW_TOLERANCE_M {
+                1.0
+            } else {
+                0.0
+            };
         }
     }
-    Some(
-        (0..rows * cols)
-            .map(|i| {
-                let own = z(i);
-                if !own.is_finite() {
-                    f32::NAN
-                } else if horizon[i] <= own + SHADOW_TOLERANCE_M {
-                    1.0
-                } else {
-                    0.0
-                }
-            })
-            .collect(),
-    )
+}
+
+/// [`shadows_lines`] compiled for the widest vectors the CPU has ([`crate::simd`]).
+fn shadows_dispatch(
+    z: &[f32],
+    rows: usize,
+    cols: usize,
+    along_cols: bool,
+    sweep: &Sweep,
+) -> Vec<f32> {
+    crate::simd::widest(ShadowLines {
+        z,
+        rows,
+        cols,
+        along_cols,
+        sweep,
+    })
+}
+
+struct ShadowLines<'a> {
+    z: &'a [f32],
+    rows: usize,
+    cols: usize,
+    along_cols: bool,
+    sweep: &'a Sweep,
+}
+
+impl crate::simd::Kernel for ShadowLines<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        shadows_lines(self.z, self.rows, self.cols, self.along_cols, self.sweep)
+    }
+}
+
+/// Sweeps the lines from the sun's side, so that the line toward the sun is always done.
+#[inline(always)]
+fn shadows_lines(z: &[f32], rows: usize, cols: usize, along_cols: bool, sweep: &Sweep) -> Vec<f32> {
+    let len = sweep.len;
+    let mut out = vec![0.0f32; rows * cols];
+    let mut prev = vec![f64::NEG_INFINITY; len + 2 * PAD];
+    let mut next = prev.clone();
+    let mut upsun = false;
+    if !along_cols {
+        // Lines are rows: contiguous already.
+        let mut step = |z: &[f32], out: &mut [f32]| {
+            sweep.line(z, &prev, &mut next, out, upsun);
+            std::mem::swap(&mut prev, &mut next);
+            upsun = true;
+        };
+        if sweep.backward {
+            for (z, out) in z.chunks_exact(cols).zip(out.chunks_exact_mut(cols)).rev() {
+                step(z, out);
+            }
+        } else {
+            for (z, out) in z.chunks_exact(cols).zip(out.chunks_exact_mut(cols)) {
+                step(z, out);
+            }
+        }
+        return out;
+    }
+    // Lines are columns: gather `BLOCK` of them at a time into contiguous lines, sweep them,
+    // scatter the answers back. The gathered lines lie an odd number of cache lines apart,
+    // so that a row's `BLOCK` cells do not all compete for one set of the cache.
+    let mut stride = rows.div_ceil(LINE) * LINE;
+    if (stride / LINE).is_multiple_of(2) {
+        stride += LINE;
+    }
+    let mut zt = vec![0.0f32; BLOCK * stride];
+    let mut ot = vec![0.0f32; BLOCK * stride];
+    let blocks = cols.div_ceil(BLOCK);
+    for b in 0..blocks {
+        let b = if sweep.backward { blocks - 1 - b } else { b };
+        let c0 = b * BLOCK;
+        let width = BLOCK.min(cols - c0);
+        for (r, row) in z.chunks_exact(cols).enumerate() {
+            for (j, &v) in row[c0..c0 + width].iter().enumerate() {
+                zt[j * stride + r] = v;
+            }
+        }
+        for j in 0..width {
+            let j = if sweep.backward { width - 1 - j } else { j };
+            let line = j * stride..j * stride + rows;
+            sweep.line(&zt[line.clone()], &prev, &mut next, &mut ot[line], upsun);
+            std::mem::swap(&mut prev, &mut next);
+            upsun = true;
+        }
+        for (r, row) in out.chunks_exact_mut(cols).enumerate() {
+            for (j, v) in row[c0..c0 + width].iter_mut().enumerate() {
+                *v = ot[j * stride + r];
+            }
+        }
+    }
+    out
 }
 
 /// The panel's normal in the map frame for a lander at `yaw_rad` (counterclockwise from east)
@@ -241,6 +450,226 @@ mod tests {
                 return false;
             }
             t += 0.05;
+        }
+    }
+
+    /// The scalar description, cell by cell, as first written: the reference that [`shadows`]
+    /// must match exactly.
+    fn reference_shadows(
+        elevation_m: &[f32],
+        geometry: &GridGeometry,
+        sun: &SunDirection,
+    ) -> Option<Vec<f32>> {
+        let (rows, cols) = (geometry.rows, geometry.cols);
+        if elevation_m.len() != rows * cols {
+            return None;
+        }
+        let s = sun.vector();
+        // Toward the sun, in cells: +col is east, +row is south.
+        let (dc, dr) = (s.x, -s.y);
+        let tan_el = sun.elevation_deg.to_radians().tan();
+        let cell = geometry.cell_size_m;
+        let mut horizon = vec![f64::NEG_INFINITY; rows * cols];
+        let z = |i: usize| f64::from(elevation_m[i]);
+
+        let along_cols = dc.abs() >= dr.abs();
+        // One step toward the sun moves `major` whole lines and `minor` (fractional) the other way.
+        let (major, minor) = if along_cols {
+            (dc.signum(), dr / dc.abs().max(1e-300))
+        } else {
+            (dr.signum(), dc / dr.abs().max(1e-300))
+        };
+        let drop = cell * (1.0 + minor * minor).sqrt() * tan_el;
+        let (lines, len) = if along_cols {
+            (cols, rows)
+        } else {
+            (rows, cols)
+        };
+        let index = |line: usize, pos: usize| {
+            if along_cols {
+                pos * cols + line
+            } else {
+                line * cols + pos
+            }
+        };
+        // Sweep from the sun's side: the line toward the sun is done first.
+        let order: Box<dyn Iterator<Item = usize>> = if major > 0.0 {
+            Box::new((0..lines).rev())
+        } else {
+            Box::new(0..lines)
+        };
+        for line in order {
+            let upsun = line as isize + major as isize;
+            for pos in 0..len {
+                let i = index(line, pos);
+                let own = z(i);
+                let mut h = if own.is_finite() {
+                    own
+                } else {
+                    f64::NEG_INFINITY
+                };
+                if (0..lines as isize).contains(&upsun) {
+                    let at = pos as f64 + minor;
+                    let lo = at.floor();
+                    let frac = at - lo;
+                    let sample = |p: f64| -> Option<f64> {
+                        if p < 0.0 || p >= len as f64 {
+                            return None;
+                        }
+                        Some(horizon[index(upsun as usize, p as usize)])
+                    };
+                    let up = match (sample(lo), sample(lo + 1.0)) {
+                        (Some(a), Some(b)) if frac > 0.0 => {
+                            if a.is_finite() && b.is_finite() {
+                                Some(a + (b - a) * frac)
+                            } else {
+                                Some(a.max(b))
+                            }
+                        }
+                        (Some(a), _) => Some(a),
+                        (None, Some(b)) => Some(b),
+                        (None, None) => None,
+                    };
+                    if let Some(u) = up {
+                        h = h.max(u - drop);
+                    }
+                }
+                horizon[i] = h;
+            }
+        }
+        Some(
+            (0..rows * cols)
+                .map(|i| {
+                    let own = z(i);
+                    if !own.is_finite() {
+                        f32::NAN
+                    } else if horizon[i] <= own + SHADOW_TOLERANCE_M {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+        )
+    }
+
+    /// [`shadows`] as built without AVX2, what its dispatch falls back to.
+    fn plain_shadows(z: &[f32], g: &GridGeometry, sun: &SunDirection) -> Vec<f32> {
+        let s = sun.vector();
+        let (dc, dr) = (s.x, -s.y);
+        let along_cols = dc.abs() >= dr.abs();
+        let (major, minor) = if along_cols {
+            (dc.signum(), dr / dc.abs().max(1e-300))
+        } else {
+            (dr.signum(), dc / dr.abs().max(1e-300))
+        };
+        let drop =
+            g.cell_size_m * (1.0 + minor * minor).sqrt() * sun.elevation_deg.to_radians().tan();
+        let len = if along_cols { g.rows } else { g.cols };
+        let sweep = Sweep::new(len, minor, drop, major > 0.0);
+        shadows_lines(z, g.rows, g.cols, along_cols, &sweep)
+    }
+
+    /// Rough terrain: waves, sharp random bumps, steps and a few unknown cells.
+    fn rough(rows: usize, cols: usize, seed: u64) -> (Vec<f32>, GridGeometry) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let g = GridGeometry::new(0.0, 0.0, rng.random_range(0.1..2.0), rows, cols).unwrap();
+        let waves: Vec<(f64, f64, f64, f64)> = (0..6)
+            .map(|_| {
+                (
+                    rng.random_range(-0.5..0.5),
+                    rng.random_range(-0.5..0.5),
+                    rng.random_range(0.0..std::f64::consts::TAU),
+                    rng.random_range(0.5..3.0),
+                )
+            })
+            .collect();
+        let z = (0..g.len())
+            .map(|i| {
+                let (r, c) = ((i / cols) as f64, (i % cols) as f64);
+                let smooth: f64 = waves
+                    .iter()
+                    .map(|&(kx, ky, p, a)| a * (kx * c + ky * r + p).sin())
+                    .sum();
+                let step = if c > cols as f64 * 0.6 { 1.5 } else { 0.0 };
+                let bump = if rng.random_bool(0.05) {
+                    rng.random_range(0.0..2.0)
+                } else {
+                    0.0
+                };
+                if rng.random_bool(0.01) {
+                    f32::NAN
+                } else {
+                    (smooth + step + bump) as f32
+                }
+            })
+            .collect();
+        (z, g)
+    }
+
+    #[test]
+    fn matches_the_scalar_description_exactly() {
+        let azimuths = [
+            0.0,
+            45.0,
+            90.0,
+            135.0,
+            180.0,
+            200.0,
+            225.0,
+            270.0,
+            315.0,
+            30.0,
+            100.0,
+            359.9,
+            44.999,
+            45.001,
+            1e-9,
+            89.99999999,
+        ];
+        let elevations = [0.5, 2.0, 5.0, 10.0, 30.0, 89.0, 90.0];
+        for (seed, &(rows, cols)) in [(48, 48), (37, 53), (53, 37), (1, 20), (20, 1), (3, 70)]
+            .iter()
+            .enumerate()
+        {
+            let (z, g) = rough(rows, cols, seed as u64);
+            for &az in &azimuths {
+                for &el in &elevations {
+                    let sun = SunDirection {
+                        azimuth_deg: az,
+                        elevation_deg: el,
+                    };
+                    let (got, want) = (
+                        shadows(&z, &g, &sun).unwrap(),
+                        reference_shadows(&z, &g, &sun).unwrap(),
+                    );
+                    // Bit for bit: lit, shadowed and NaN alike; with and without AVX2.
+                    let plain = plain_shadows(&z, &g, &sun);
+                    assert!(
+                        got.iter()
+                            .zip(&plain)
+                            .all(|(a, b)| a.to_bits() == b.to_bits())
+                    );
+                    let differ = (0..got.len()).find(|&i| got[i].to_bits() != want[i].to_bits());
+                    assert!(
+                        differ.is_none(),
+                        "{rows} x {cols}, sun {az}/{el}: cell {differ:?} differs"
+                    );
+                }
+            }
+        }
+        // Suns that cannot cast a shadow.
+        let (z, g) = rough(20, 30, 9);
+        for sun in [(f64::NAN, 10.0), (10.0, f64::NAN), (f64::INFINITY, 5.0)] {
+            let sun = SunDirection {
+                azimuth_deg: sun.0,
+                elevation_deg: sun.1,
+            };
+            let bits = |v: Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(shadows(&z, &g, &sun).unwrap()),
+                bits(reference_shadows(&z, &g, &sun).unwrap())
+            );
         }
     }
 
