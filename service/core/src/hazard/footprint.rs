@@ -447,14 +447,17 @@ fn fit_span(
         let (c2_lo, c2_hi) = (&ring.z_col2[a..a + len], &ring.z_col2[b..b + len]);
         let (q_lo, q_hi) = (&ring.z2[a..a + len], &ring.z2[b..b + len]);
         let (u_lo, u_hi) = (&ring.unknown[a..a + len], &ring.unknown[b..b + len]);
+        // Two loops, so that each one's pointers fit in the registers.
         for i in 0..len {
             let seg0 = z_hi[i] - z_lo[i];
             s0[i] += seg0;
             s1[i] += c1_hi[i] - c1_lo[i];
             s2[i] += c2_hi[i] - c2_lo[i];
-            sq[i] += q_hi[i] - q_lo[i];
             sy[i] += dn * seg0;
             syy[i] += dn2 * seg0;
+        }
+        for i in 0..len {
+            sq[i] += q_hi[i] - q_lo[i];
             unknown[i] += u_hi[i] - u_lo[i];
         }
     }
@@ -503,7 +506,9 @@ fn fit_span(
 /// largest over the body disc, for the `len` centres of row `row` from column `col0` on
 /// (planes in `s.value`, `s.east`, `s.north`; results in `s.hi`, `s.lo`, `s.body_hi`). There
 /// is no shortcut for a maximum: every disc cell of every centre is visited, with the loops
-/// along the centres so that they vectorise.
+/// along the centres so that they vectorise, up to eight cells of a chord per sweep over the
+/// span (the running values loaded and stored once for them). The body's maximum is a second,
+/// shorter pass over the body's chords.
 #[inline(always)]
 fn residuals(setup: &FitSetup<'_>, (row, col0, len): (usize, usize, usize), s: &mut SpanScratch) {
     let (value, east, north) = (&s.value[..len], &s.east[..len], &s.north[..len]);
@@ -516,49 +521,52 @@ fn residuals(setup: &FitSetup<'_>, (row, col0, len): (usize, usize, usize), s: &
     for (&(dy, half), body) in setup.disc.chords().iter().zip(&setup.body_half) {
         let rr = (row as isize + dy) as usize;
         let zrow = &setup.centred[rr * cols..(rr + 1) * cols];
+        let dn = -(dy as f32);
+        // The chord's cells, up to eight a sweep; `base` is each centre's plane under the
+        // sweep's first cell and moves east with it. Then the body's part of the chord.
         let half = half as isize;
-        let body = body.map_or(-1, |h| (h as isize).min(half));
-        // Each centre's plane at the chord's first cell.
-        let (dn, first) = (-(dy as f32), -(half as f32));
-        for i in 0..len {
-            base[i] = value[i] + north[i] * dn + east[i] * first;
-        }
-        // The chord's cells left of the body, under it, and right of it; each in groups of
-        // four per pass over the centres, so that the running values are loaded and stored
-        // once for four cells.
-        let ranges = if body >= 0 {
-            [
-                (-half, -body - 1, false),
-                (-body, body, true),
-                (body + 1, half, false),
-            ]
-        } else {
-            [(-half, half, false), (1, 0, false), (1, 0, false)]
-        };
-        for (from, to, in_body) in ranges {
-            let mut dx = from;
-            while dx <= to {
-                let z = &zrow[(col0 as isize + dx) as usize..];
-                let running = Running {
+        let body = body.map(|b| (b as isize).min(half));
+        for (first, highest_only) in [(-half, false), (-body.unwrap_or(0), true)] {
+            if highest_only && body.is_none() {
+                continue;
+            }
+            for i in 0..len {
+                base[i] = value[i] + north[i] * dn + east[i] * first as f32;
+            }
+            let count = (2 * -first + 1) as usize;
+            let mut done = 0;
+            while done < count {
+                let k = (count - done).min(8);
+                let z = &zrow[(col0 as isize + first) as usize + done..];
+                let run = Running {
                     base: &mut *base,
                     east,
-                    hi: &mut *hi,
-                    lo: &mut *lo,
-                    body_hi: &mut *body_hi,
+                    hi: if highest_only {
+                        &mut *body_hi
+                    } else {
+                        &mut *hi
+                    },
+                    lo: if highest_only { &mut [] } else { &mut *lo },
                 };
-                if to - dx >= 3 {
-                    match in_body {
-                        true => cells::<4, true>(z, running),
-                        false => cells::<4, false>(z, running),
-                    }
-                    dx += 4;
-                } else {
-                    match in_body {
-                        true => cells::<1, true>(z, running),
-                        false => cells::<1, false>(z, running),
-                    }
-                    dx += 1;
+                match (highest_only, k) {
+                    (false, 8) => cells::<8>(z, run),
+                    (false, 7) => cells::<7>(z, run),
+                    (false, 6) => cells::<6>(z, run),
+                    (false, 5) => cells::<5>(z, run),
+                    (false, 4) => cells::<4>(z, run),
+                    (false, 3) => cells::<3>(z, run),
+                    (false, 2) => cells::<2>(z, run),
+                    (false, _) => cells::<1>(z, run),
+                    (true, 8) => highest::<8>(z, run),
+                    (true, 7) => highest::<7>(z, run),
+                    (true, 6) => highest::<6>(z, run),
+                    (true, 5) => highest::<5>(z, run),
+                    (true, 4) => highest::<4>(z, run),
+                    (true, 3) => highest::<3>(z, run),
+                    (true, 2) => highest::<2>(z, run),
+                    (true, _) => highest::<1>(z, run),
                 }
+                done += k;
             }
         }
     }
@@ -569,40 +577,47 @@ struct Running<'a> {
     /// The plane under the next cell (moved east by `east` a cell).
     base: &'a mut [f32],
     east: &'a [f32],
+    /// The largest residual so far, and the smallest ([`cells`] only).
     hi: &'a mut [f32],
     lo: &'a mut [f32],
-    body_hi: &'a mut [f32],
 }
 
-/// Takes the next `K` cells of a chord into every centre's running values: `z[i + k]` is the
-/// `k`-th of them for centre `i`. `BODY`: the cells are under the body too.
+/// Takes the next `K` cells of a chord into every centre's largest and smallest residual:
+/// `z[i + k]` is the `k`-th of them for centre `i`.
 #[inline(always)]
-fn cells<const K: usize, const BODY: bool>(z: &[f32], run: Running<'_>) {
+fn cells<const K: usize>(z: &[f32], run: Running<'_>) {
     let len = run.base.len();
     let (z, east) = (&z[..len + K - 1], &run.east[..len]);
-    let (base, hi, lo, body_hi) = (
-        &mut run.base[..len],
-        &mut run.hi[..len],
-        &mut run.lo[..len],
-        &mut run.body_hi[..len],
-    );
+    let (base, hi, lo) = (&mut run.base[..len], &mut run.hi[..len], &mut run.lo[..len]);
     for i in 0..len {
-        let (mut p, mut h, mut l, mut bh) = (base[i], hi[i], lo[i], body_hi[i]);
+        let (mut p, mut h, mut l) = (base[i], hi[i], lo[i]);
         for k in 0..K {
             let r = z[i + k] - p;
             h = if r > h { r } else { h };
             l = if r < l { r } else { l };
-            if BODY {
-                bh = if r > bh { r } else { bh };
-            }
             p += east[i];
         }
         base[i] = p;
         hi[i] = h;
         lo[i] = l;
-        if BODY {
-            body_hi[i] = bh;
+    }
+}
+
+/// [`cells`] for the largest residual only (the body's).
+#[inline(always)]
+fn highest<const K: usize>(z: &[f32], run: Running<'_>) {
+    let len = run.base.len();
+    let (z, east) = (&z[..len + K - 1], &run.east[..len]);
+    let (base, hi) = (&mut run.base[..len], &mut run.hi[..len]);
+    for i in 0..len {
+        let (mut p, mut h) = (base[i], hi[i]);
+        for k in 0..K {
+            let r = z[i + k] - p;
+            h = if r > h { r } else { h };
+            p += east[i];
         }
+        base[i] = p;
+        hi[i] = h;
     }
 }
 
