@@ -26,7 +26,12 @@ pyramids.
 
 Ours weighs its window's pixels by a Gaussian about the centre (`--window-sigma`, a fraction
 of the window's side, default 0.4 as `pinpoint flow`); `--window-sigma 0` weighs them equally,
-as OpenCV does: the like-for-like algorithm.
+as OpenCV does: the like-for-like algorithm. `--base-sigma PX` (default 0) is our blur of the
+finest pyramid level (`pinpoint eval flow --base-sigma`, off by default as in pinpoint): 0.8 px suits the
+simulated descent camera, whose noise is white and texture coarse; Middlebury's frames have
+no such noise and fine texture (0.8 px costs Hydrangea 0.43 -> 0.77 px).
+`--affine true|false` sets our affine window fit at the finest level (left out: pinpoint's
+default, off). `--base-sigma 0 --affine false --window-sigma 0` is OpenCV's algorithm.
 
 With `--fb-px F` (default 1.0; 0 skips it) ours runs a second time with its forward-backward
 check (`pinpoint eval flow --fb-px F`): tracks that do not come back within F px are lost.
@@ -185,7 +190,11 @@ def compare(args, name, f0, f1, gt):
         cmd = [args.pinpoint, "eval", "flow", f0, f1, gt, "--grid", str(args.grid),
                "--window", str(args.window), "--levels", str(args.levels),
                "--iterations", str(args.iterations), "--out", csv_path,
-               "--repeat", str(args.runs), "--window-sigma", str(args.window_sigma), "--json"]
+               "--repeat", str(args.runs), "--window-sigma", str(args.window_sigma)]
+        cmd += ["--base-sigma", str(args.base_sigma)]
+        if args.affine is not None:
+            cmd += ["--affine", args.affine]
+        cmd += ["--json"]
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
             print(f"compare_flow_opencv.py: {' '.join(cmd)} failed: {done.stderr.strip()}",
@@ -196,7 +205,9 @@ def compare(args, name, f0, f1, gt):
             rows = list(csv.DictReader(f))
         fb_json = None
         if args.fb_px > 0:
-            fb_cmd = cmd[:cmd.index("--out")] + ["--fb-px", str(args.fb_px), "--json"]
+            # The same settings, without writing the tracks again.
+            out_at = cmd.index("--out")
+            fb_cmd = cmd[:out_at] + cmd[out_at + 2:] + ["--fb-px", str(args.fb_px)]
             fb_done = subprocess.run(fb_cmd, capture_output=True, text=True)
             if fb_done.returncode != 0:
                 print(f"compare_flow_opencv.py: {' '.join(fb_cmd)} failed: "
@@ -251,6 +262,12 @@ def main():
     parser.add_argument("--window-sigma", type=float, default=0.4,
                         help="our window weights' sigma as a fraction of the window "
                              "(0: equal weights, as OpenCV)")
+    parser.add_argument("--base-sigma", type=float, default=0.0,
+                        help="our pyramid's finest-level blur, pixels (default 0: none, "
+                             "pinpoint's default; 0.8 is for the noisy descent camera)")
+    parser.add_argument("--affine", choices=["true", "false"], default=None,
+                        help="our affine window fit at the finest level (false: translation "
+                             "alone, as OpenCV; default: pinpoint's)")
     parser.add_argument("--fb-px", type=float, default=1.0,
                         help="also run ours with this forward-backward check (0: do not)")
     parser.add_argument("--points", help="CSV with x,y columns: run OpenCV alone on these "
@@ -307,6 +324,7 @@ def main():
         if results else None,
         "window": args.window, "levels": args.levels, "grid": args.grid,
         "window_sigma": args.window_sigma,
+        "base_sigma": args.base_sigma, "affine": args.affine,
     }))
 
 

@@ -5,9 +5,12 @@
 //!
 //! Figures (medians of `runs` timed repetitions, ms):
 //!
-//! - `pyramid_1mp_ms`: one [`lk::pyramid_for`] of a 1024² frame (with gradients);
+//! - `pyramid_1mp_ms`: one [`lk::pyramid_for`] of a 1024² frame (its finest level blurred
+//!   by [`lk::DESCENT_BASE_SIGMA_PX`], 0.8 px: the simulated camera's noise is white and the
+//!   terrain's texture coarser; without the blur the mean error is 0.104 px, with it 0.090);
 //! - `track_1000_ms`: [`lk::track`] of 1000 points (a 40 x 25 lattice on pixel centres)
-//!   between two prebuilt pyramids, 21 x 21 window, 4 levels, at most 30 iterations;
+//!   between two prebuilt pyramids, 21 x 21 window, 4 levels, at most 30 iterations, a
+//!   translation per window (the other settings [`LkParams::default`]'s);
 //! - `frame_1000_ms`: one pyramid and the tracks, what each new frame of a sequence costs
 //!   (the previous frame's pyramid is kept);
 //! - `pair_1000_ms`: both pyramids and the tracks, what one `calcOpticalFlowPyrLK` call on two
@@ -206,6 +209,7 @@ pub fn run(seed: u64, runs: usize, python: Option<&Path>) -> Result<Value, Bench
         window_px: 21,
         levels: 4,
         max_iterations: 30,
+        base_sigma_px: lk::DESCENT_BASE_SIGMA_PX,
         ..LkParams::default()
     };
     params.validate()?;
@@ -258,6 +262,8 @@ pub fn run(seed: u64, runs: usize, python: Option<&Path>) -> Result<Value, Bench
         "window_px": params.window_px,
         "levels": params.levels,
         "max_iterations": params.max_iterations,
+        "base_sigma_px": params.base_sigma_px,
+        "affine": params.affine,
         "points": points.len(),
         "pyramid_1mp_ms": pyramid_1mp_ms,
         "track_1000_ms": track_1000_ms,

@@ -38,6 +38,17 @@ pub struct TrackerArgs {
     /// window's side; 0 weighs every pixel the same (OpenCV's and the seed paper's).
     #[arg(long, default_value_t = 0.4)]
     pub window_sigma: f32,
+    /// Blur the pyramid's finest level by a Gaussian of this sigma, pixels, before tracking
+    /// (default 0: none). It takes out a camera's white noise where the texture is coarser:
+    /// 0.8 on the simulated descent frames; noise-free frames with fine texture (Middlebury)
+    /// track better without.
+    #[arg(long, default_value_t = LkParams::default().base_sigma_px)]
+    pub base_sigma: f32,
+    /// Fit an affine warp of the window (zoom, rotation, shear) at the finest level once the
+    /// translation has converged, or a translation alone (false: OpenCV's and the seed
+    /// paper's model). It pays on wide windows where the motion changes across the window.
+    #[arg(long, default_value_t = LkParams::default().affine, action = clap::ArgAction::Set)]
+    pub affine: bool,
     /// Build the pyramids and track this many times; the times reported are the medians.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub repeat: u32,
@@ -51,6 +62,8 @@ impl TrackerArgs {
             max_iterations: self.iterations,
             forward_backward_px: self.fb_px,
             window_sigma_fraction: self.window_sigma,
+            base_sigma_px: self.base_sigma,
+            affine: self.affine,
             ..LkParams::default()
         }
     }

@@ -8,7 +8,10 @@
 //! one frame's pyramid (the service builds it once per frame: a frame is the next image of one
 //! pair and the previous image of the next); `track_1000` tracks between two built pyramids;
 //! `frame_1000` is what each new frame costs the service, one pyramid and the tracks;
-//! `frame_1000_2_threads` the same with the points shared by two threads.
+//! `frame_1000_2_threads` the same with the points shared by two threads, all with
+//! [`LkParams::default`]; `frame_1000_blur` with the finest level blurred by
+//! [`DESCENT_BASE_SIGMA_PX`] (as `pinpoint bench flow` tracks), `frame_1000_affine` with the
+//! affine window fit.
 //! `scripts/compare_flow_opencv.py` times OpenCV on the same work.
 
 // Setup failures of a benchmark are bugs to see at once.
@@ -19,7 +22,7 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use pinpoint_core::vision::GrayImage;
 use pinpoint_core::vision::features::grid_points;
-use pinpoint_core::vision::lk::{LkParams, pyramid_for, track};
+use pinpoint_core::vision::lk::{DESCENT_BASE_SIGMA_PX, LkParams, pyramid_for, track};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -106,6 +109,32 @@ fn bench(c: &mut Criterion) {
             black_box(track(&pa, &next, black_box(&points), &two))
         })
     });
+    // What the settings beside the defaults cost: the descent camera's blur of the finest
+    // level, and the affine window fit.
+    for (name, variant) in [
+        (
+            "frame_1000_blur",
+            LkParams {
+                base_sigma_px: DESCENT_BASE_SIGMA_PX,
+                ..params.clone()
+            },
+        ),
+        (
+            "frame_1000_affine",
+            LkParams {
+                affine: true,
+                ..params.clone()
+            },
+        ),
+    ] {
+        let previous = pyramid_for(&a, &variant);
+        group.bench_function(name, |bench| {
+            bench.iter(|| {
+                let next = pyramid_for(black_box(&b), &variant);
+                black_box(track(&previous, &next, black_box(&points), &variant))
+            })
+        });
+    }
     group.finish();
 }
 

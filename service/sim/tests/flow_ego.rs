@@ -6,10 +6,12 @@
 //! The inputs are what the flight pipeline would give [`surface_motion`]: the truth camera
 //! rotations (attitude filter times extrinsics), map down (−z) and the height straight below
 //! camera 0 as the altimeter's. Measured on 480 x 360 frames, noise on (mean EPE, velocity
-//! error, τ error): seed 1 at 80 m: 0.045 px, 0.18 %, −0.07 %; seed 3 at 60 m tilted: 0.080 px,
-//! 0.46 %, +0.58 %; seed 2 at 40 m turning: 0.106 px, 1.50 %, −1.46 % (the altimeter's spot
+//! error, τ error): seed 1 at 80 m: 0.040 px, 0.37 %, −0.56 %; seed 3 at 60 m tilted: 0.068 px,
+//! 0.34 %, +0.20 %; seed 2 at 40 m turning: 0.089 px, 1.57 %, −1.77 % (the altimeter's spot
 //! sits 0.6 m below the mean of that footprint: 1.5 % of scale). Holding the ground level
-//! instead of fitting its slope gives 3.2 % and −5.4 % on the 40 m case.
+//! instead of fitting its slope gives 3.1 % and −5.3 % on the 40 m case. With a translation
+//! alone and no blur (the tracker before the affine fit and the blur) the mean EPEs were
+//! 0.043, 0.077 and 0.103 px.
 
 #![allow(clippy::expect_used, clippy::indexing_slicing, clippy::panic)]
 
@@ -19,7 +21,7 @@ use nalgebra::Vector3;
 use pinpoint_core::vision::GrayImage;
 use pinpoint_core::vision::ego::{EgoInput, EgoParams, SurfaceMotion, surface_motion};
 use pinpoint_core::vision::features::grid_points;
-use pinpoint_core::vision::lk::{LkParams, Track, pyramid_for, track};
+use pinpoint_core::vision::lk::{DESCENT_BASE_SIGMA_PX, LkParams, Track, pyramid_for, track};
 use pinpoint_sim::flow_pair::{FlowPair, FlowPairSpec, flow_pair};
 
 /// One simulated descent pair and the mean end-point error it must reach.
@@ -31,9 +33,13 @@ struct Case {
 
 /// At 80 and 60 m the 480 x 360 camera sees the ground at 0.16 and 0.12 m per pixel, the
 /// scale [`FlowPairSpec::textured_terrain`] is made for. At 40 m (0.08 m per pixel) the terrain
-/// has little texture left at the pixel scale (its finest waves are 1.25 m, craters from 1 m)
-/// and the camera noise dominates the tracking: 0.10 to 0.20 px over seeds 1 to 3 (0.06 px
-/// with the noise off), so that case is held to 0.15 px, not 0.1.
+/// has little texture left at the pixel scale (its finest waves are 1.25 m, craters from 1 m),
+/// so the camera noise and the zoom and turn across the window weigh most there. Measured on
+/// that case over seeds 1 to 3: 0.081, 0.089 and 0.114 px (a translation alone, no blur: 0.095,
+/// 0.103, 0.129 px, and 0.065 to 0.083 px with the noise off). The blur alone gives 0.100 px
+/// on seed 2; the affine fit takes out most of the translation model's bias (zoom and turn
+/// across the window), which grows with the window: on these frames it helps from about 31
+/// px and hurts a 21 px window, whose error is the noise's.
 fn cases() -> Vec<Case> {
     let base = FlowPairSpec {
         width: 480,
@@ -70,18 +76,22 @@ fn cases() -> Vec<Case> {
                 angular_rate_body_rad_s: Vector3::new(-0.03, 0.01, 0.05),
                 ..base
             },
-            max_epe_px: 0.15,
+            max_epe_px: 0.1,
         },
     ]
 }
 
-/// The tracker: a 31 x 31 window (21 x 21 gives 0.055, 0.098 and 0.152 px on the three
-/// cases), 4 levels, forward-backward check at 0.5 px.
+/// The tracker: a 31 x 31 window, 4 levels, forward-backward check at 0.5 px, the affine
+/// window fit at the finest level, and the finest level blurred by
+/// [`DESCENT_BASE_SIGMA_PX`] (0.8 px, which takes out the camera's white noise; the terrain's
+/// texture is coarser).
 fn lk_params() -> LkParams {
     LkParams {
         window_px: 31,
         levels: 4,
         forward_backward_px: Some(0.5),
+        affine: true,
+        base_sigma_px: DESCENT_BASE_SIGMA_PX,
         ..LkParams::default()
     }
 }

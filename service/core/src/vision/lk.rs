@@ -25,6 +25,15 @@
 //! images to build. Window pixels whose sample falls outside the image get no gradient, so the
 //! reflected border adds nothing (mirrored texture moves the other way).
 //!
+//! Blur: with `base_sigma_px` the finest level is blurred by a Gaussian before tracking (for
+//! noisy frames; see [`DESCENT_BASE_SIGMA_PX`]). Affine: with `affine` the
+//! finest level, once its translation has converged, goes on with Gauss-Newton steps of an
+//! affine warp of the window linearised about that translation: the residual is modelled as
+//! `J(x + d) − I(x) + ∇I · (δ + A x)` over the window offsets `x` (in half-windows), solved
+//! for the step `δ` and the 2 x 2 `A` together (a 6 x 6 normal matrix, its affine diagonal
+//! raised by a tenth of the translation's so that windows whose texture does not fix `A` do
+//! not fit noise into it), and only `δ` is taken: the track is the window centre's.
+//!
 //! Each track gets a [`TrackStatus`] and an error: the mean absolute difference between the
 //! two windows at the last Gauss-Newton position of the finest level (within `epsilon_px` of
 //! the final one), DN. A point that starts or ends outside the image, sits on texture too weak
@@ -49,6 +58,20 @@ use kernel::{LANES, Scratch, mismatch, place, round_up_lanes, sample_previous, t
 
 /// Largest window side, pixels.
 pub const MAX_WINDOW_PX: usize = 127;
+/// The blur of the finest level ([`LkParams::base_sigma_px`]) for the simulated descent
+/// camera's frames at 0.08 to 0.16 m per pixel (shot noise of 10 electrons per DN and 1 DN of
+/// read noise), pixels. Measured (mean end-point error, 0 -> 0.8 px): the 1-megapixel pair of
+/// `pinpoint bench flow` (21 px window) 0.104 -> 0.090 px; the 480 x 360 pair at 40 m (31 px)
+/// 0.103 -> 0.100 px. 0.7 to 1.0 px do about as well; from 1.4 px the 40 m pair does worse
+/// again (0.103 px at 1.4, 0.104 at 2). Not
+/// for noise-free frames with fine texture: on Middlebury it costs Hydrangea 0.43 -> 0.77 px
+/// and Urban3 1.57 -> 1.91 px. In the service's demo (256 x 256 at 1 Hz, 21 px) it lowers the
+/// flow velocity's mean error (0.61 -> 0.52 %) but not its worst frames, and the filter
+/// without Doppler does worse (1.72 -> 2.13 % of the speed), so the service does not blur.
+pub const DESCENT_BASE_SIGMA_PX: f32 = 0.8;
+/// Largest blur of the pyramid's finest level, pixels (its taps reach 12 pixels, inside the
+/// narrowest border).
+pub const MAX_BASE_SIGMA_PX: f32 = 4.0;
 /// The stop of the Gauss-Newton steps at the levels above the finest, pixels of that level.
 const COARSE_EPSILON_PX: f32 = 0.05;
 /// A step longer than this (level pixels) means the solution ran away.
@@ -78,6 +101,21 @@ pub struct LkParams {
     /// paper's and OpenCV's). The centre weighs most, so a window straddling two motions
     /// follows the one at its centre.
     pub window_sigma_fraction: f32,
+    /// Sigma of a Gaussian blur of the pyramid's finest level before tracking, pixels (0: no
+    /// blur, OpenCV's pyramid; at most 4). It takes out a camera's white noise where the
+    /// texture at the pixel scale is coarser: [`DESCENT_BASE_SIGMA_PX`] on the simulated
+    /// descent frames. Off by default: the service's 256 x 256 camera does no better with it,
+    /// and on noise-free images with fine texture it loses detail.
+    pub base_sigma_px: f32,
+    /// At the finest level, once the translation has converged, fit an affine warp of the
+    /// window (zoom, rotation, shear and the translation) linearised about it; the track is
+    /// still the displacement of the window's centre. A translation leaves a bias where the
+    /// window's texture is off-centre and the motion changes across the window; the affine
+    /// fit removes it, at the price of more noise, so it pays on wide windows (31 px on the
+    /// simulated 40 m descent: 0.100 -> 0.089 px) and not on 21 px noisy ones (the 1 MP
+    /// descent pair: 0.090 -> 0.091 px). Off by default (OpenCV's and the seed paper's model):
+    /// in the service's demo the filter without Doppler does worse with it (1.72 -> 2.33 %).
+    pub affine: bool,
 }
 
 impl Default for LkParams {
@@ -91,6 +129,8 @@ impl Default for LkParams {
             forward_backward_px: None,
             threads: 1,
             window_sigma_fraction: 0.4,
+            base_sigma_px: 0.0,
+            affine: false,
         }
     }
 }
@@ -150,6 +190,15 @@ impl LkParams {
                 "finite and not negative (0: equal weights)",
             );
         }
+        if !(self.base_sigma_px.is_finite()
+            && (0.0..=MAX_BASE_SIGMA_PX).contains(&self.base_sigma_px))
+        {
+            return bad(
+                "base_sigma_px",
+                self.base_sigma_px.to_string(),
+                "0 (no blur) to 4 pixels",
+            );
+        }
         if !(1..=64).contains(&self.threads) {
             return bad("threads", self.threads.to_string(), "1 to 64");
         }
@@ -183,6 +232,15 @@ pub enum FlowError {
         levels: usize,
         pad: usize,
         need: usize,
+    },
+    #[error(
+        "the {which} pyramid's finest level is blurred by {have} px; these settings blur it by \
+         {need} px (build it with `pyramid_for`)"
+    )]
+    PyramidSmoothing {
+        which: &'static str,
+        have: f32,
+        need: f32,
     },
 }
 
@@ -260,7 +318,12 @@ impl Track {
 
 /// Builds the pyramid `params` need for one frame (either image of a pair).
 pub fn pyramid_for(image: &super::GrayImage, params: &LkParams) -> Pyramid {
-    Pyramid::new(image, params.levels, params.required_pad())
+    Pyramid::smoothed(
+        image,
+        params.levels,
+        params.required_pad(),
+        params.base_sigma_px,
+    )
 }
 
 /// Tracks `points` from the `prev` image into the `next` one.
@@ -395,16 +458,23 @@ fn check_pyramid(
         .last()
         .is_some_and(|l| l.width() < 2 || l.height() < 2);
     let need = params.required_pad();
-    if (have >= params.levels || smallest) && pyramid.pad() >= need {
-        return Ok(());
+    if !((have >= params.levels || smallest) && pyramid.pad() >= need) {
+        return Err(FlowError::PyramidMismatch {
+            which,
+            have,
+            levels: params.levels,
+            pad: pyramid.pad(),
+            need,
+        });
     }
-    Err(FlowError::PyramidMismatch {
-        which,
-        have,
-        levels: params.levels,
-        pad: pyramid.pad(),
-        need,
-    })
+    if pyramid.base_sigma_px() != params.base_sigma_px {
+        return Err(FlowError::PyramidSmoothing {
+            which,
+            have: pyramid.base_sigma_px(),
+            need: params.base_sigma_px,
+        });
+    }
+    Ok(())
 }
 
 /// A point on its way down the pyramid.
@@ -523,7 +593,13 @@ fn refine_level(
             p.shift = [p.shift[0] * 2.0, p.shift[1] * 2.0];
         }
     };
-    let Some([a11, a12, a22]) = sample_previous(lp, px, py, scratch) else {
+    let affine = finest && params.affine;
+    let sampled = if affine {
+        sample_previous::<true>(lp, px, py, scratch)
+    } else {
+        sample_previous::<false>(lp, px, py, scratch)
+    };
+    let Some(([a11, a12, a22], moments)) = sampled else {
         return skip(p, TrackStatus::LeftImage);
     };
     let det = a11 * a22 - a12 * a12;
@@ -534,6 +610,16 @@ fn refine_level(
         return skip(p, TrackStatus::LowTexture);
     }
     let inv_det = 1.0 / det;
+    // The affine fit's normal matrix, factored; a window whose affine terms are not
+    // determined falls back to the translation alone.
+    // The affine fit's normal matrix, factored when the affine steps start; a window whose
+    // texture does not fix the affine terms takes translation steps throughout.
+    let mut normal = affine.then(|| moments.normal_matrix());
+    let mut factor: Option<nalgebra::Cholesky<f64, nalgebra::U6>> = None;
+    // The Gauss-Newton steps fit a translation until it converges, then (with the affine fit)
+    // the affine warp from there.
+    let mut affine_phase = false;
+    let mut first_of_phase = 0;
     let mut shift = p.shift;
     let mut previous_step = [0.0f32; 2];
     let mut inside = false;
@@ -550,31 +636,50 @@ fn refine_level(
             break;
         };
         inside = true;
-        let [b1, b2, error] = if finest {
-            mismatch::<true>(ln, at_next, scratch)
+        let step = if let Some(l) = factor.as_ref().filter(|_| affine_phase) {
+            let [b1, b2, c1, c2, c3, c4, error] = mismatch::<true, true>(ln, at_next, scratch);
+            p.error_dn = error;
+            let b = [b1, b2, c1, c2, c3, c4].map(f64::from);
+            let x = l.solve(&nalgebra::Vector6::from_column_slice(&b));
+            [-x[0] as f32, -x[1] as f32]
         } else {
-            mismatch::<false>(ln, at_next, scratch)
+            let [b1, b2, .., error] = if finest {
+                mismatch::<true, false>(ln, at_next, scratch)
+            } else {
+                mismatch::<false, false>(ln, at_next, scratch)
+            };
+            p.error_dn = error;
+            [
+                (a12 * b2 - a22 * b1) * inv_det,
+                (a12 * b1 - a11 * b2) * inv_det,
+            ]
         };
-        p.error_dn = error;
-        let step = [
-            (a12 * b2 - a22 * b1) * inv_det,
-            (a12 * b1 - a11 * b2) * inv_det,
-        ];
         if !(step[0].abs() < MAX_STEP_PX && step[1].abs() < MAX_STEP_PX) {
             p.lost = Some(TrackStatus::Diverged);
             return;
         }
         shift = [shift[0] + step[0], shift[1] + step[1]];
-        if step[0] * step[0] + step[1] * step[1] <= epsilon * epsilon {
-            break;
-        }
-        if iteration > 0
+        let converged = step[0] * step[0] + step[1] * step[1] <= epsilon * epsilon;
+        let oscillating = !converged
+            && iteration > first_of_phase
             && (step[0] + previous_step[0]).abs() < 0.01
-            && (step[1] + previous_step[1]).abs() < 0.01
-        {
+            && (step[1] + previous_step[1]).abs() < 0.01;
+        if oscillating {
             // Oscillating about the optimum: settle in the middle.
             shift = [shift[0] - step[0] * 0.5, shift[1] - step[1] * 0.5];
-            break;
+        }
+        if converged || oscillating {
+            // The translation has converged: the affine fit, if asked, starts from there (its
+            // first step is most of its correction), else the level is done.
+            factor = match normal.take() {
+                Some(h) if !affine_phase => cholesky6(&h),
+                _ => None,
+            };
+            if factor.is_none() {
+                break;
+            }
+            affine_phase = true;
+            first_of_phase = iteration + 1;
         }
         previous_step = step;
     }
@@ -587,6 +692,23 @@ fn refine_level(
     } else {
         p.shift = [shift[0] * 2.0, shift[1] * 2.0];
     }
+}
+
+/// The least ridge on the affine unknowns' diagonal, as a fraction of the translation's mean
+/// diagonal: it keeps a window whose texture does not fix the affine terms (a blob at its
+/// centre, a flat patch with an edge) from fitting noise into them. At 0.03, Middlebury's
+/// RubberWhale, Venus and Yosemite (wide weak-texture areas) lost 0.2 to 0.9 px of mean error.
+const AFFINE_RIDGE_FRACTION: f64 = 0.1;
+
+/// The Cholesky factorisation of the affine fit's normal matrix with its ridge, or `None`
+/// when it is not positive definite.
+fn cholesky6(h: &[[f64; 6]; 6]) -> Option<nalgebra::Cholesky<f64, nalgebra::U6>> {
+    let ridge = AFFINE_RIDGE_FRACTION * 0.5 * (h[0][0] + h[1][1]);
+    let m = nalgebra::Matrix6::from_fn(|i, j| {
+        let diagonal = if i == j && i >= 2 { ridge } else { 0.0 };
+        h[i][j] + diagonal
+    });
+    m.cholesky()
 }
 
 mod kernel;

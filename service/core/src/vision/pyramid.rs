@@ -7,6 +7,9 @@
 //! level is smaller than its border), so a tracking window that overhangs the image reads
 //! defined values and the tracker needs no per-pixel bounds test.
 //!
+//! [`Pyramid::smoothed`] also blurs level 0 by a Gaussian (for noisy frames; see
+//! [`super::lk::LkParams::base_sigma_px`]). Built with AVX2 where the CPU has it.
+//!
 //! The tracker takes the gradients from the windows it samples (see [`super::lk`]), so a level
 //! is the image alone. A frame is the next image of one pair and the previous image of the
 //! next, so the service builds each frame's pyramid once.
@@ -87,7 +90,70 @@ impl Level {
         level
     }
 
+    /// Blurs this level in place by a normalised Gaussian of `sigma_px` (taps to
+    /// `ceil(3 sigma)`, at most the border's width) and refills the border. The border is
+    /// reflected already, so the taps that overhang the image read its mirror image
+    /// (`BORDER_REFLECT_101`, as OpenCV's `GaussianBlur`). Row by row: the vertical pass over
+    /// the row's `2 radius + 1` source rows, kept in a ring of copies (in cache) since the rows
+    /// above are overwritten, into one row, then the horizontal pass from it into the level.
+    #[inline(always)]
+    fn blur(&mut self, sigma_px: f32) {
+        let radius = ((3.0 * sigma_px).ceil() as usize).clamp(1, self.pad);
+        let taps: Vec<f32> = (0..=radius)
+            .map(|k| (-((k * k) as f32) / (2.0 * sigma_px * sigma_px)).exp())
+            .collect();
+        let total: f32 = taps[0] + 2.0 * taps[1..].iter().sum::<f32>();
+        let taps: Vec<f32> = taps.iter().map(|t| t / total).collect();
+        let (w, h, pad, stride) = (self.width, self.height, self.pad, self.stride);
+        let span = w + 2 * radius;
+        let rows = 2 * radius + 1;
+        // Source row `y + pad - radius + i` (i in 0..rows) is in slot `(y + i) % rows` of the
+        // ring while output row `y` is made.
+        let mut ring = vec![0.0f32; rows * span];
+        let source = |padded_row: usize| {
+            let start = padded_row * stride + pad - radius;
+            start..start + span
+        };
+        for i in 0..rows - 1 {
+            let range = source(pad - radius + i);
+            ring[(i % rows) * span..(i % rows + 1) * span].copy_from_slice(&self.image[range]);
+        }
+        let mut column = vec![0.0f32; span];
+        for y in 0..h {
+            // The newest source row, `radius` below the output row.
+            let newest = (y + rows - 1) % rows;
+            let range = source(y + pad + radius);
+            ring[newest * span..(newest + 1) * span].copy_from_slice(&self.image[range]);
+            let slot = |i: usize| {
+                let s = (y + i) % rows;
+                &ring[s * span..(s + 1) * span]
+            };
+            for (c, v) in column.iter_mut().zip(slot(radius)) {
+                *c = taps[0] * v;
+            }
+            for (k, &t) in taps.iter().enumerate().skip(1) {
+                let (up, down) = (slot(radius - k), slot(radius + k));
+                for ((c, a), b) in column.iter_mut().zip(up).zip(down) {
+                    *c += t * (a + b);
+                }
+            }
+            let start = (y + pad) * stride + pad;
+            let out = &mut self.image[start..start + w];
+            for (o, c) in out.iter_mut().zip(&column[radius..]) {
+                *o = taps[0] * c;
+            }
+            for (k, &t) in taps.iter().enumerate().skip(1) {
+                let (left, right) = (&column[radius - k..], &column[radius + k..]);
+                for ((o, a), b) in out.iter_mut().zip(left).zip(right) {
+                    *o += t * (a + b);
+                }
+            }
+        }
+        self.fill_border();
+    }
+
     /// The next coarser level: binomial blur and decimation by 2.
+    #[inline(always)]
     fn down(&self) -> Self {
         let width = self.width.div_ceil(2);
         let height = self.height.div_ceil(2);
@@ -161,23 +227,31 @@ impl Level {
 #[derive(Debug, Clone)]
 pub struct Pyramid {
     levels: Vec<Level>,
+    base_sigma_px: f32,
 }
 
 impl Pyramid {
     /// Builds `levels` levels (at least 1; fewer when the image gets smaller than 2 pixels
     /// across) with a border of `pad` pixels (at least 2).
     pub fn new(image: &GrayImage, levels: usize, pad: usize) -> Self {
-        let pad = pad.max(2);
-        let mut all = vec![Level::from_image(image, pad)];
-        while all.len() < levels.max(1) {
-            let Some(last) = all.last() else { break };
-            if last.width < 2 || last.height < 2 {
-                break;
-            }
-            let next = last.down();
-            all.push(next);
+        Pyramid::smoothed(image, levels, pad, 0.0)
+    }
+
+    /// As [`Pyramid::new`], with level 0 blurred by a Gaussian of `base_sigma_px` (no blur
+    /// unless it is finite and positive). The coarser levels are built from the image as it
+    /// is: their binomial blur already takes out the finer noise.
+    pub fn smoothed(image: &GrayImage, levels: usize, pad: usize, base_sigma_px: f32) -> Self {
+        let blur = base_sigma_px.is_finite() && base_sigma_px > 0.0;
+        let base_sigma_px = if blur { base_sigma_px } else { 0.0 };
+        Pyramid {
+            levels: build_dispatch(image, levels, pad.max(2), base_sigma_px),
+            base_sigma_px,
         }
-        Pyramid { levels: all }
+    }
+
+    /// The Gaussian blur of level 0, pixels (0: none).
+    pub fn base_sigma_px(&self) -> f32 {
+        self.base_sigma_px
     }
 
     pub fn levels(&self) -> &[Level] {
@@ -193,6 +267,45 @@ impl Pyramid {
     pub fn size(&self) -> (usize, usize) {
         self.levels.first().map_or((0, 0), |l| (l.width, l.height))
     }
+}
+
+/// Runs [`build`] compiled for AVX2 where the CPU has it (twice the lanes of the SSE2
+/// baseline), else as built.
+fn build_dispatch(image: &GrayImage, levels: usize, pad: usize, base_sigma_px: f32) -> Vec<Level> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        #[allow(unsafe_code)]
+        // SAFETY: a `target_feature` function may only run on a CPU with those features, and
+        // this CPU has AVX2 (checked just above). Nothing else is unsafe about it.
+        return unsafe { build_avx2(image, levels, pad, base_sigma_px) };
+    }
+    build(image, levels, pad, base_sigma_px)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn build_avx2(image: &GrayImage, levels: usize, pad: usize, base_sigma_px: f32) -> Vec<Level> {
+    build(image, levels, pad, base_sigma_px)
+}
+
+/// The levels of [`Pyramid::smoothed`] (`pad` at least 2, `base_sigma_px` 0 or positive).
+#[inline(always)]
+fn build(image: &GrayImage, levels: usize, pad: usize, base_sigma_px: f32) -> Vec<Level> {
+    let mut all = vec![Level::from_image(image, pad)];
+    while all.len() < levels.max(1) {
+        let Some(last) = all.last() else { break };
+        if last.width < 2 || last.height < 2 {
+            break;
+        }
+        let next = last.down();
+        all.push(next);
+    }
+    if base_sigma_px > 0.0
+        && let Some(base) = all.first_mut()
+    {
+        base.blur(base_sigma_px);
+    }
+    all
 }
 
 #[cfg(test)]
@@ -233,6 +346,45 @@ mod tests {
         let v = |x, y| l1.at(x, y).expect("inside");
         assert!((v(5, 4) - v(4, 4) - 4.0).abs() < 1e-4);
         assert!((v(5, 5) - v(5, 4) - 6.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn the_base_blur_is_a_normalised_gaussian_and_leaves_the_coarser_levels() {
+        let (w, h) = (31, 25);
+        let mut data = vec![10.0f32; w * h];
+        data[12 * w + 15] = 110.0;
+        let image = GrayImage::new("impulse", w, h, data).expect("valid");
+        let sigma = 0.8f32;
+        let sharp = Pyramid::new(&image, 3, 8);
+        let blurred = Pyramid::smoothed(&image, 3, 8, sigma);
+        assert_eq!(blurred.base_sigma_px(), sigma);
+        assert_eq!(
+            Pyramid::smoothed(&image, 3, 8, f32::NAN).base_sigma_px(),
+            0.0
+        );
+        let level = &blurred.levels()[0];
+        let (mut sum, mut var_x, mut var_y) = (0.0f32, 0.0f32, 0.0f32);
+        for y in 0..h as isize {
+            for x in 0..w as isize {
+                let v = level.at(x, y).expect("inside") - 10.0;
+                sum += v;
+                var_x += v * ((x - 15) * (x - 15)) as f32;
+                var_y += v * ((y - 12) * (y - 12)) as f32;
+            }
+        }
+        // The impulse's 100 DN are kept, spread with the Gaussian's variance (its taps end at
+        // 3 sigma, which takes off under 1 %).
+        assert!((sum - 100.0).abs() < 1e-3, "{sum}");
+        for var in [var_x / sum, var_y / sum] {
+            assert!((var - sigma * sigma).abs() < 0.01 * sigma * sigma, "{var}");
+        }
+        // The peak is lower, the flat background the same.
+        assert!(level.at(15, 12).expect("inside") < 40.0);
+        assert!((level.at(2, 2).expect("inside") - 10.0).abs() < 1e-5);
+        // The coarser levels come from the image as it is.
+        for (a, b) in sharp.levels()[1..].iter().zip(&blurred.levels()[1..]) {
+            assert_eq!(a.image(), b.image());
+        }
     }
 
     #[test]

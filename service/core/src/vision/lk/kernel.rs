@@ -33,6 +33,16 @@ pub(super) struct Scratch {
     pub(super) weights: Vec<f32>,
     /// Their sum over the window: its effective number of pixels.
     pub(super) weight_sum: f32,
+    /// With the affine fit: `grad_x` and `grad_y` times the column's offset from the
+    /// window's centre (in units of [`Scratch::offset_unit`]).
+    pub(super) grad_x_ox: Vec<f32>,
+    pub(super) grad_y_ox: Vec<f32>,
+    /// Each column's offset from the window's centre, in units of `offset_unit` (0 for the
+    /// padding).
+    pub(super) column_offset: Vec<f32>,
+    /// Pixels per unit of the offsets the affine fit uses: half the window (at least 1), so
+    /// that its unknowns are pixels of displacement at the window's edge.
+    pub(super) offset_unit: f32,
     /// One row of the next image's window.
     pub(super) next: Vec<f32>,
     /// 1 for the window's own columns, 0 for the padding after them.
@@ -54,6 +64,7 @@ impl Scratch {
         };
         let weight_sum: f32 = (0..window).map(weight).sum::<f32>().powi(2);
         let extended_width = lanes_width + LANES;
+        let offset_unit = half.max(1.0);
         Scratch {
             window,
             lanes_width,
@@ -69,6 +80,18 @@ impl Scratch {
             column_mask: (0..lanes_width)
                 .map(|c| if c < window { 1.0 } else { 0.0 })
                 .collect(),
+            grad_x_ox: vec![0.0; n],
+            grad_y_ox: vec![0.0; n],
+            column_offset: (0..lanes_width)
+                .map(|c| {
+                    if c < window {
+                        (c as f32 - half) / offset_unit
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+            offset_unit,
             next: vec![0.0; lanes_width],
             window_mask: (0..lanes_width)
                 .map(|c| if c < window { 1.0 } else { 0.0 })
@@ -170,14 +193,15 @@ pub(super) fn source_rows(
 /// convolutions, and they commute) but reads one image instead of three. Gradients at sample
 /// positions outside the image are 0, so the part of a window past the edge adds nothing.
 /// Returns the sums of `G` (`[Σ Ix², Σ IxIy, Σ Iy²]`), or `None` when the window does not fit
-/// in the level's border.
+/// in the level's border. With `AFFINE`, also the moments the affine fit's normal matrix is
+/// made of (see [`Moments`]), and `grad_x_ox`, `grad_y_ox` filled.
 #[inline(always)]
-pub(super) fn sample_previous(
+pub(super) fn sample_previous<const AFFINE: bool>(
     level: &Level,
     x: f32,
     y: f32,
     scratch: &mut Scratch,
-) -> Option<[f32; 3]> {
+) -> Option<([f32; 3], Moments)> {
     let (window, lw, ew) = (scratch.window, scratch.lanes_width, scratch.extended_width);
     let at = place(level, x, y, window + 2, ew)?;
     let stride = level.stride();
@@ -202,8 +226,14 @@ pub(super) fn sample_previous(
         };
     }
     let mut g = [ZERO_LANES; 3];
+    // With AFFINE: per product (xx, xy, yy), Σ over the window of w g g times 1, ox, oy,
+    // ox², ox oy, oy² (ox, oy the pixel's offsets from the centre).
+    let mut moments = [[ZERO_LANES; 6]; 3];
     const SCALE: f32 = 1.0 / 32.0;
     for r in 0..window {
+        // Per-row sums for the moments: w g g times 1, ox, ox² for each product.
+        let mut row_m = [[ZERO_LANES; 3]; 3];
+        let oy = (r as f32 - half) / scratch.offset_unit;
         let ys = top + r as f32;
         let row_weight = if ys >= 0.0 && ys <= h - 1.0 {
             SCALE
@@ -225,8 +255,14 @@ pub(super) fn sample_previous(
             .zip(gy_row.chunks_exact_mut(LANES))
             .zip(scratch.column_mask.chunks_exact(LANES));
         let wrow = &scratch.weights[r * lw..(r + 1) * lw];
+        let (gxo_row, gyo_row) = (
+            &mut scratch.grad_x_ox[r * lw..(r + 1) * lw],
+            &mut scratch.grad_y_ox[r * lw..(r + 1) * lw],
+        );
+        let offsets = &scratch.column_offset;
         for (k, (((i_out, gx_out), gy_out), mask)) in columns.enumerate() {
             let wl = lanes(&wrow[k * LANES..(k + 1) * LANES]);
+            let ox = lanes(&offsets[k * LANES..(k + 1) * LANES]);
             let c = k * LANES;
             let (a0, a1, a2) = (
                 lanes(&e0[c..c + LANES]),
@@ -250,30 +286,100 @@ pub(super) fn sample_previous(
                 let m = mask[l] * row_weight;
                 gx[l] = m * (3.0 * (a2[l] + c2[l] - a0[l] - c0[l]) + 10.0 * (b2[l] - b0[l]));
                 gy[l] = m * (3.0 * (c0[l] + c2[l] - a0[l] - a2[l]) + 10.0 * (c1[l] - a1[l]));
-                g[0][l] += gx[l] * gx[l] * wl[l];
-                g[1][l] += gx[l] * gy[l] * wl[l];
-                g[2][l] += gy[l] * gy[l] * wl[l];
+                let products = [
+                    gx[l] * gx[l] * wl[l],
+                    gx[l] * gy[l] * wl[l],
+                    gy[l] * gy[l] * wl[l],
+                ];
+                if !AFFINE {
+                    for (sum, p) in g.iter_mut().zip(products) {
+                        sum[l] += p;
+                    }
+                } else {
+                    for (m, p) in row_m.iter_mut().zip(products) {
+                        m[0][l] += p;
+                        m[1][l] += p * ox[l];
+                        m[2][l] += p * ox[l] * ox[l];
+                    }
+                }
                 gx[l] *= wl[l];
                 gy[l] *= wl[l];
             }
             i_out.copy_from_slice(&iv);
             gx_out.copy_from_slice(&gx);
             gy_out.copy_from_slice(&gy);
+            if AFFINE {
+                let (mut gxo, mut gyo) = (ZERO_LANES, ZERO_LANES);
+                for l in 0..LANES {
+                    gxo[l] = gx[l] * ox[l];
+                    gyo[l] = gy[l] * ox[l];
+                }
+                gxo_row[k * LANES..(k + 1) * LANES].copy_from_slice(&gxo);
+                gyo_row[k * LANES..(k + 1) * LANES].copy_from_slice(&gyo);
+            }
+        }
+        if AFFINE {
+            // Lane by lane (one horizontal sum per moment at the end): 1, ox, oy, ox², ox oy,
+            // oy².
+            for (total, [s1, sx, sxx]) in moments.iter_mut().zip(&row_m) {
+                for l in 0..LANES {
+                    total[0][l] += s1[l];
+                    total[1][l] += sx[l];
+                    total[2][l] += oy * s1[l];
+                    total[3][l] += sxx[l];
+                    total[4][l] += oy * sx[l];
+                    total[5][l] += oy * oy * s1[l];
+                }
+            }
         }
     }
-    Some(g.map(|lanes| lanes.iter().sum()))
+    if AFFINE {
+        let moments = moments.map(|m| m.map(|lanes| lanes.iter().sum::<f32>()));
+        Some((moments.map(|m| m[0]), Moments(moments)))
+    } else {
+        Some((g.map(|lanes| lanes.iter().sum()), Moments([[0.0; 6]; 3])))
+    }
 }
 
-/// `Σ (J − I) ∇I` for the next image's window at `at`, and with `ERROR` the mean `|J − I|`
-/// over the window's own columns (else 0).
+/// The window's gradient moments for the affine fit: for each gradient product (`Ix²`,
+/// `IxIy`, `Iy²`), its weighted sum times 1, ox, oy, ox², ox oy and oy² (the offsets from the
+/// window's centre in units of [`Scratch::offset_unit`]). Zero without the fit.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Moments(pub(super) [[f32; 6]; 3]);
+
+impl Moments {
+    /// The normal matrix of the affine fit, unknowns in the order of [`mismatch`]'s sums: the
+    /// translation (x, y), then the x displacement's change along ox and oy and the y
+    /// displacement's along ox and oy.
+    pub(super) fn normal_matrix(&self) -> [[f64; 6]; 6] {
+        // Each unknown: which gradient (0: Ix, 1: Iy) and which offset (0: 1, 1: ox, 2: oy).
+        const TERMS: [(usize, usize); 6] = [(0, 0), (1, 0), (0, 1), (0, 2), (1, 1), (1, 2)];
+        // The moment of two offsets' product: 1·1, 1·ox, 1·oy, ox·ox, ox·oy, oy·oy.
+        const MOMENT: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
+        let mut h = [[0.0f64; 6]; 6];
+        for (i, &(gi, oi)) in TERMS.iter().enumerate() {
+            for (j, &(gj, oj)) in TERMS.iter().enumerate() {
+                h[i][j] = f64::from(self.0[gi + gj][MOMENT[oi][oj]]);
+            }
+        }
+        h
+    }
+}
+
+/// `Σ (J − I) ∇I` for the next image's window at `at` (`[0..2]`), with `ERROR` the mean
+/// `|J − I|` over the window's own columns (`[6]`, else 0), and with `AFFINE` the affine fit's
+/// sums `Σ (J − I) Ix ox`, `Σ (J − I) Ix oy`, `Σ (J − I) Iy ox`, `Σ (J − I) Iy oy` (`[2..6]`,
+/// else 0; the offsets as in [`Moments`]).
 #[inline(always)]
-pub(super) fn mismatch<const ERROR: bool>(
+pub(super) fn mismatch<const ERROR: bool, const AFFINE: bool>(
     level: &Level,
     at: Placement,
     scratch: &mut Scratch,
-) -> [f32; 3] {
+) -> [f32; 7] {
     let (stride, lw) = (level.stride(), scratch.lanes_width);
     let mut b = [ZERO_LANES; 3];
+    let mut affine = [ZERO_LANES; 4];
+    let half = (scratch.window as f32 - 1.0) * 0.5;
     for r in 0..scratch.window {
         let (j0, j1) = source_rows(level.image(), at.base + r * stride, stride, lw);
         let j = &mut scratch.next[..lw];
@@ -282,22 +388,57 @@ pub(super) fn mismatch<const ERROR: bool>(
         let rows = scratch.image[out.clone()]
             .chunks_exact(LANES)
             .zip(scratch.grad_x[out.clone()].chunks_exact(LANES))
-            .zip(scratch.grad_y[out].chunks_exact(LANES))
+            .zip(scratch.grad_y[out.clone()].chunks_exact(LANES))
             .zip(scratch.window_mask.chunks_exact(LANES));
-        for (j, (((i, gx), gy), mask)) in j.chunks_exact(LANES).zip(rows) {
-            let (j, i, gx, gy, mask) = (lanes(j), lanes(i), lanes(gx), lanes(gy), lanes(mask));
+        if AFFINE {
+            // The row's own sums, so that the oy terms are the row's offset times them.
+            let mut rb = [ZERO_LANES; 4];
+            let ox_rows = scratch.grad_x_ox[out.clone()]
+                .chunks_exact(LANES)
+                .zip(scratch.grad_y_ox[out].chunks_exact(LANES));
+            for ((j, (((i, gx), gy), mask)), (gxo, gyo)) in
+                j.chunks_exact(LANES).zip(rows).zip(ox_rows)
+            {
+                let (j, i, gx, gy, mask) = (lanes(j), lanes(i), lanes(gx), lanes(gy), lanes(mask));
+                let (gxo, gyo) = (lanes(gxo), lanes(gyo));
+                for l in 0..LANES {
+                    let d = j[l] - i[l];
+                    rb[0][l] += d * gx[l];
+                    rb[1][l] += d * gy[l];
+                    rb[2][l] += d * gxo[l];
+                    rb[3][l] += d * gyo[l];
+                    if ERROR {
+                        b[2][l] += d.abs() * mask[l];
+                    }
+                }
+            }
+            let oy = (r as f32 - half) / scratch.offset_unit;
             for l in 0..LANES {
-                let d = j[l] - i[l];
-                b[0][l] += d * gx[l];
-                b[1][l] += d * gy[l];
-                if ERROR {
-                    b[2][l] += d.abs() * mask[l];
+                b[0][l] += rb[0][l];
+                b[1][l] += rb[1][l];
+                affine[0][l] += rb[2][l];
+                affine[1][l] += oy * rb[0][l];
+                affine[2][l] += rb[3][l];
+                affine[3][l] += oy * rb[1][l];
+            }
+        } else {
+            for (j, (((i, gx), gy), mask)) in j.chunks_exact(LANES).zip(rows) {
+                let (j, i, gx, gy, mask) = (lanes(j), lanes(i), lanes(gx), lanes(gy), lanes(mask));
+                for l in 0..LANES {
+                    let d = j[l] - i[l];
+                    b[0][l] += d * gx[l];
+                    b[1][l] += d * gy[l];
+                    if ERROR {
+                        b[2][l] += d.abs() * mask[l];
+                    }
                 }
             }
         }
     }
     let [b1, b2, e] = b.map(|lanes| lanes.iter().sum::<f32>());
-    [b1, b2, e / (scratch.window * scratch.window) as f32]
+    let e = e / (scratch.window * scratch.window) as f32;
+    let [c1, c2, c3, c4] = affine.map(|lanes| lanes.iter().sum::<f32>());
+    [b1, b2, c1, c2, c3, c4, e]
 }
 
 /// Reads one value at each end of every row of the window at `(x, y)`, so that its cache
