@@ -177,12 +177,16 @@ impl LegStencil {
     }
 
     /// [`LegStencil::rest`] for a whole grid row at once (four legs only; None otherwise):
-    /// (tan of the resting tilt, strain) at yaw `k` for every cell of row `row`, with the pads
+    /// (tan of the resting tilt, strain) at yaw `k` for the cells of row `row`, with the pads
     /// at their nearest cells of `pad_height_m` and each cell's terrain plane from `plane`.
     /// NaN where a pad is unknown or off the grid. The same arithmetic as `rest`, on the pad
     /// heights relative to the cell's plane centre (the gradient does not change), in loops
     /// along the row that vectorise.
+    ///
+    /// Only the cells that `wanted` marks (one per column) need an answer: the columns are
+    /// taken in blocks of [`ROW_BLOCK`], and a block with no marked cell is left NaN.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     pub fn rest_row(
         &self,
         k: usize,
@@ -190,6 +194,7 @@ impl LegStencil {
         (pad_height_m, rows, cols): (&[f32], usize, usize),
         row: usize,
         plane: &RowPlanes<'_>,
+        wanted: &[bool],
         out: (&mut [f64], &mut [f64]),
     ) -> Option<()> {
         let ((_, legs), planes) = (self.yaws.get(k)?, self.square.get(k)?);
@@ -221,20 +226,111 @@ impl LegStencil {
             let start = (row as isize + dr) as usize * cols + (lo as isize + dc) as usize;
             pad_height_m.get(start..start + len)
         };
-        let (p0, p1, p2, p3) = (pad(0)?, pad(1)?, pad(2)?, pad(3)?);
-        let centre = plane.centre_m.get(lo..hi)?;
-        let (ge, gn) = (
-            plane.gradient_east.get(lo..hi)?,
-            plane.gradient_north.get(lo..hi)?,
-        );
+        let pads = [pad(0)?, pad(1)?, pad(2)?, pad(3)?];
+        let rows_in = RowSlices {
+            pads,
+            centre: plane.centre_m.get(lo..hi)?,
+            gradient_east: plane.gradient_east.get(lo..hi)?,
+            gradient_north: plane.gradient_north.get(lo..hi)?,
+        };
+        let wanted = wanted.get(lo..hi)?;
         let (tan_out, strain_out) = (&mut tan_out[lo..hi], &mut strain_out[lo..hi]);
-        let inv_step = 1.0 / lander.max_step_m;
-        let [a, b, c, d] = planes;
+        let square = SquareRest {
+            planes: *planes,
+            legs: legs.map(|(_, _, e, n)| (e, n)),
+            inv_step: 1.0 / lander.max_step_m,
+        };
+        if len < ROW_BLOCK {
+            square.cells::<0>(&rows_in, tan_out, strain_out);
+            return Some(());
+        }
+        // Whole blocks only (a constant trip count, whole vectors): the last one ends at the
+        // row's end and overlaps the one before (its cells get the same answer twice).
+        let mut start = 0;
+        while start < len {
+            let start_here = start.min(len - ROW_BLOCK);
+            let end = start_here + ROW_BLOCK;
+            if wanted[start..end].contains(&true) {
+                let block = rows_in.block(start_here, end);
+                let (tan, strain) = (
+                    &mut tan_out[start_here..end],
+                    &mut strain_out[start_here..end],
+                );
+                square.cells::<ROW_BLOCK>(&block, tan, strain);
+            }
+            start = end;
+        }
+        Some(())
+    }
+
+    /// The yaws, with their legs' (row, col, east m, north m) offsets.
+    pub fn yaws(&self) -> &[(f64, Vec<LegCell>)] {
+        &self.yaws
+    }
+}
+
+/// Columns per block of [`LegStencil::rest_row`].
+pub const ROW_BLOCK: usize = 32;
+
+/// The row slices [`LegStencil::rest_row`] reads, cut to the columns whose pads are on the
+/// grid: the four pads' heights, and each cell's plane.
+struct RowSlices<'a> {
+    pads: [&'a [f32]; 4],
+    centre: &'a [f32],
+    gradient_east: &'a [f32],
+    gradient_north: &'a [f32],
+}
+
+impl<'a> RowSlices<'a> {
+    #[inline(always)]
+    fn block(&self, start: usize, end: usize) -> RowSlices<'a> {
+        RowSlices {
+            pads: [
+                &self.pads[0][start..end],
+                &self.pads[1][start..end],
+                &self.pads[2][start..end],
+                &self.pads[3][start..end],
+            ],
+            centre: &self.centre[start..end],
+            gradient_east: &self.gradient_east[start..end],
+            gradient_north: &self.gradient_north[start..end],
+        }
+    }
+}
+
+/// One yaw of four legs for [`LegStencil::rest_row`].
+struct SquareRest {
+    planes: [[[f64; 4]; 2]; 4],
+    /// Each leg's (east, north) offset, m.
+    legs: [(f64, f64); 4],
+    inv_step: f64,
+}
+
+impl SquareRest {
+    /// (tan, strain) of the cells of `block` (all of it: `N` cells when `N` > 0).
+    #[inline(always)]
+    fn cells<const N: usize>(
+        &self,
+        block: &RowSlices<'_>,
+        tan_out: &mut [f64],
+        strain_out: &mut [f64],
+    ) {
+        let len = if N > 0 { N } else { tan_out.len() };
+        // (Each slice cut by hand: `array::map` is not inlined, and the lengths would be lost.)
+        let [p0, p1, p2, p3] = block.pads;
+        let (p0, p1, p2, p3) = (&p0[..len], &p1[..len], &p2[..len], &p3[..len]);
+        let centre = &block.centre[..len];
+        let (ge, gn) = (&block.gradient_east[..len], &block.gradient_north[..len]);
+        let (tan_out, strain_out) = (&mut tan_out[..len], &mut strain_out[..len]);
+        let [a, b, c, d] = &self.planes;
         let grad2 = |m: &[[f64; 4]; 2], h: &[f64; 4]| {
             let gx = m[0][0] * h[0] + m[0][1] * h[1] + m[0][2] * h[2] + m[0][3] * h[3];
             let gy = m[1][0] * h[0] + m[1][1] * h[1] + m[1][2] * h[2] + m[1][3] * h[3];
             gx * gx + gy * gy
         };
+        // The larger of two values that are not NaN where the answer is used (finite pads
+        // give finite squares): `f64::max` without its NaN handling.
+        let larger = |x: f64, y: f64| if x >= y { x } else { y };
         for i in 0..len {
             let c0 = f64::from(centre[i]);
             let h = [
@@ -246,27 +342,26 @@ impl LegStencil {
             // The higher diagonal carries the lander; it rocks between its two triangles.
             let first = h[0] + h[2] >= h[1] + h[3];
             let (ta, tb) = (
-                grad2(a, &h).max(grad2(b, &h)),
-                grad2(c, &h).max(grad2(d, &h)),
+                larger(grad2(a, &h), grad2(b, &h)),
+                larger(grad2(c, &h), grad2(d, &h)),
             );
             let tan = if first { ta } else { tb }.sqrt();
             let (gx, gy) = (f64::from(ge[i]), f64::from(gn[i]));
             let mut strain = 0.0f64;
-            for (hj, &(_, _, e, n)) in h.iter().zip(&legs) {
+            for (hj, &(e, n)) in h.iter().zip(&self.legs) {
                 let step = (hj - (gx * e + gy * n)).abs();
                 strain = if step > strain { step } else { strain };
             }
-            // An unknown pad (NaN) leaves NaN in both.
-            let unknown = !h.iter().all(|v| v.is_finite());
+            // An unknown pad or centre (NaN) leaves NaN in both. The heights come from f32,
+            // so their sum is finite exactly when each is.
+            let unknown = !(h[0] + h[1] + h[2] + h[3]).is_finite();
             tan_out[i] = if unknown { f64::NAN } else { tan };
-            strain_out[i] = if unknown { f64::NAN } else { strain * inv_step };
+            strain_out[i] = if unknown {
+                f64::NAN
+            } else {
+                strain * self.inv_step
+            };
         }
-        Some(())
-    }
-
-    /// The yaws, with their legs' (row, col, east m, north m) offsets.
-    pub fn yaws(&self) -> &[(f64, Vec<LegCell>)] {
-        &self.yaws
     }
 }
 
@@ -509,5 +604,145 @@ mod tests {
         assert!((c.gradient.1 - 0.05).abs() < 1e-9 && c.gradient.0.abs() < 1e-9);
         assert!(rest(&lander, 0.0, &flat(), |_, _| None).is_none());
         assert!(rest(&lander, 0.0, &flat(), |_, _| Some(f64::NAN)).is_none());
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    /// `LegStencil::rest_row` as first written: [`LegStencil::rest`] for a whole grid row at once (four legs only; None otherwise):
+    /// (tan of the resting tilt, strain) at yaw `k` for every cell of row `row`, with the pads
+    /// at their nearest cells of `pad_height_m` and each cell's terrain plane from `plane`.
+    /// NaN where a pad is unknown or off the grid. The same arithmetic as `rest`, on the pad
+    /// heights relative to the cell's plane centre (the gradient does not change), in loops
+    /// along the row that vectorise.
+    fn reference_rest_row(
+        stencil: &LegStencil,
+        k: usize,
+        lander: &LanderModel,
+        (pad_height_m, rows, cols): (&[f32], usize, usize),
+        row: usize,
+        plane: &RowPlanes<'_>,
+        out: (&mut [f64], &mut [f64]),
+    ) -> Option<()> {
+        let ((_, legs), planes) = (stencil.yaws.get(k)?, stencil.square.get(k)?);
+        let [l0, l1, l2, l3] = legs.as_slice() else {
+            return None;
+        };
+        let legs = [*l0, *l1, *l2, *l3];
+        let (tan_out, strain_out) = out;
+        let (tan_out, strain_out) = (tan_out.get_mut(..cols)?, strain_out.get_mut(..cols)?);
+        tan_out.fill(f64::NAN);
+        strain_out.fill(f64::NAN);
+        // The columns whose four pads lie on the grid, and each pad's row slice there.
+        let mut lo = 0usize;
+        let mut hi = cols;
+        for &(dr, dc, _, _) in &legs {
+            let rr = row as isize + dr;
+            if rr < 0 || rr >= rows as isize {
+                return Some(());
+            }
+            lo = lo.max((-dc).max(0) as usize);
+            hi = hi.min((cols as isize - dc.max(0)).max(0) as usize);
+        }
+        if hi <= lo {
+            return Some(());
+        }
+        let len = hi - lo;
+        let pad = |j: usize| -> Option<&[f32]> {
+            let (dr, dc, _, _) = legs[j];
+            let start = (row as isize + dr) as usize * cols + (lo as isize + dc) as usize;
+            pad_height_m.get(start..start + len)
+        };
+        let (p0, p1, p2, p3) = (pad(0)?, pad(1)?, pad(2)?, pad(3)?);
+        let centre = plane.centre_m.get(lo..hi)?;
+        let (ge, gn) = (
+            plane.gradient_east.get(lo..hi)?,
+            plane.gradient_north.get(lo..hi)?,
+        );
+        let (tan_out, strain_out) = (&mut tan_out[lo..hi], &mut strain_out[lo..hi]);
+        let inv_step = 1.0 / lander.max_step_m;
+        let [a, b, c, d] = planes;
+        let grad2 = |m: &[[f64; 4]; 2], h: &[f64; 4]| {
+            let gx = m[0][0] * h[0] + m[0][1] * h[1] + m[0][2] * h[2] + m[0][3] * h[3];
+            let gy = m[1][0] * h[0] + m[1][1] * h[1] + m[1][2] * h[2] + m[1][3] * h[3];
+            gx * gx + gy * gy
+        };
+        for i in 0..len {
+            let c0 = f64::from(centre[i]);
+            let h = [
+                f64::from(p0[i]) - c0,
+                f64::from(p1[i]) - c0,
+                f64::from(p2[i]) - c0,
+                f64::from(p3[i]) - c0,
+            ];
+            // The higher diagonal carries the lander; it rocks between its two triangles.
+            let first = h[0] + h[2] >= h[1] + h[3];
+            let (ta, tb) = (
+                grad2(a, &h).max(grad2(b, &h)),
+                grad2(c, &h).max(grad2(d, &h)),
+            );
+            let tan = if first { ta } else { tb }.sqrt();
+            let (gx, gy) = (f64::from(ge[i]), f64::from(gn[i]));
+            let mut strain = 0.0f64;
+            for (hj, &(_, _, e, n)) in h.iter().zip(&legs) {
+                let step = (hj - (gx * e + gy * n)).abs();
+                strain = if step > strain { step } else { strain };
+            }
+            // An unknown pad (NaN) leaves NaN in both.
+            let unknown = !h.iter().all(|v| v.is_finite());
+            tan_out[i] = if unknown { f64::NAN } else { tan };
+            strain_out[i] = if unknown { f64::NAN } else { strain * inv_step };
+        }
+        Some(())
+    }
+
+    #[test]
+    fn the_row_form_matches_its_first_form() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let (rows, cols) = (40usize, 150usize);
+        for (yaw, radius) in [(0.0, 2.0), (15.0, 2.0), (37.0, 1.3), (75.0, 3.1)] {
+            let lander = LanderModel {
+                yaw_deg: vec![yaw],
+                footprint_radius_m: radius,
+                ..LanderModel::default()
+            };
+            let stencil = LegStencil::new(&lander, 0.25);
+            let noise = |rng: &mut rand_chacha::ChaCha8Rng, p: f64, scale: f32| -> Vec<f32> {
+                (0..rows * cols)
+                    .map(|_| {
+                        if rng.random_bool(p) {
+                            f32::NAN
+                        } else {
+                            rng.random_range(-scale..scale)
+                        }
+                    })
+                    .collect()
+            };
+            let pads = noise(&mut rng, 0.01, 0.4);
+            let centre = noise(&mut rng, 0.01, 0.2);
+            let ge = noise(&mut rng, 0.0, 0.2);
+            let gn = noise(&mut rng, 0.0, 0.2);
+            for row in 0..rows {
+                let span = row * cols..(row + 1) * cols;
+                let plane = RowPlanes {
+                    centre_m: &centre[span.clone()],
+                    gradient_east: &ge[span.clone()],
+                    gradient_north: &gn[span],
+                };
+                let wanted: Vec<bool> = (0..cols).map(|c| (c / 40 + row) % 3 != 0).collect();
+                let (mut t0, mut s0) = (vec![0.0; cols], vec![0.0; cols]);
+                let (mut t1, mut s1) = (vec![0.0; cols], vec![0.0; cols]);
+                let pads = (pads.as_slice(), rows, cols);
+                reference_rest_row(&stencil, 0, &lander, pads, row, &plane, (&mut t0, &mut s0))
+                    .unwrap();
+                stencil
+                    .rest_row(0, &lander, pads, row, &plane, &wanted, (&mut t1, &mut s1))
+                    .unwrap();
+                for c in (0..cols).filter(|&c| wanted[c]) {
+                    let same =
+                        |x: f64, y: f64| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan());
+                    assert!(same(t0[c], t1[c]) && same(s0[c], s1[c]), "{row} {c}");
+                }
+            }
+        }
     }
 }
