@@ -255,14 +255,23 @@ pub(super) fn sample_previous<const AFFINE: bool>(
             .zip(gy_row.chunks_exact_mut(LANES))
             .zip(scratch.column_mask.chunks_exact(LANES));
         let wrow = &scratch.weights[r * lw..(r + 1) * lw];
-        let (gxo_row, gyo_row) = (
-            &mut scratch.grad_x_ox[r * lw..(r + 1) * lw],
-            &mut scratch.grad_y_ox[r * lw..(r + 1) * lw],
-        );
-        let offsets = &scratch.column_offset;
+        // The affine fit's rows (empty without it, so that the plain path touches nothing).
+        let (gxo_row, gyo_row, offsets): (&mut [f32], &mut [f32], &[f32]) = if AFFINE {
+            (
+                &mut scratch.grad_x_ox[r * lw..(r + 1) * lw],
+                &mut scratch.grad_y_ox[r * lw..(r + 1) * lw],
+                &scratch.column_offset,
+            )
+        } else {
+            (&mut [], &mut [], &[])
+        };
         for (k, (((i_out, gx_out), gy_out), mask)) in columns.enumerate() {
             let wl = lanes(&wrow[k * LANES..(k + 1) * LANES]);
-            let ox = lanes(&offsets[k * LANES..(k + 1) * LANES]);
+            let ox = if AFFINE {
+                *lanes(&offsets[k * LANES..(k + 1) * LANES])
+            } else {
+                ZERO_LANES
+            };
             let c = k * LANES;
             let (a0, a1, a2) = (
                 lanes(&e0[c..c + LANES]),
