@@ -5,9 +5,7 @@
 //!
 //! Figures (medians of `runs` timed repetitions, ms):
 //!
-//! - `pyramid_1mp_ms`: one [`lk::pyramid_for`] of a 1024² frame (its finest level blurred
-//!   by [`lk::DESCENT_BASE_SIGMA_PX`], 0.8 px: the simulated camera's noise is white and the
-//!   terrain's texture coarser; without the blur the mean error is 0.104 px, with it 0.090);
+//! - `pyramid_1mp_ms`: one [`lk::pyramid_for`] of a 1024² frame;
 //! - `track_1000_ms`: [`lk::track`] of 1000 points (a 40 x 25 lattice on pixel centres)
 //!   between two prebuilt pyramids, 21 x 21 window, 4 levels, at most 30 iterations, a
 //!   translation per window (the other settings [`LkParams::default`]'s);
@@ -17,6 +15,12 @@
 //!   images does;
 //! - `tracked`, `lost` (by reason), and the end-point error of the tracked points against the
 //!   exact ground truth (`epe_mean_px`, `epe_median_px`; points with unknown truth left out).
+//!
+//! The timings are of the plain tracker (OpenCV's algorithm, so that `speed_ratio` compares
+//! like with like). The tracks scored are the descent camera's setting: the finest level
+//! blurred by [`lk::DESCENT_BASE_SIGMA_PX`], 0.8 px (the simulated camera's noise is white
+//! and the terrain's texture coarser), which `pair_1000_blur_ms` times;
+//! `epe_mean_unblurred_px` is the plain tracker's error (0.104 px against 0.090 blurred).
 //!
 //! The peer (scripts/compare_flow_opencv.py `--points`): the same 1000 points, frames read
 //! from the PNGs this bench writes, `winSize` 21, `maxLevel` 3, criteria `COUNT|EPS, 30, 0.01`,
@@ -205,12 +209,17 @@ pub fn run(seed: u64, runs: usize, python: Option<&Path>) -> Result<Value, Bench
 
     let a = GrayImage::from_camera("frame0", &pair.frame0)?;
     let b = GrayImage::from_camera("frame1", &pair.frame1)?;
-    let params = LkParams {
+    // The timings (and the speed ratio) are of the plain tracker, OpenCV's algorithm; the
+    // error is of the descent camera's setting, the finest level blurred, and of the plain one.
+    let plain = LkParams {
         window_px: 21,
         levels: 4,
         max_iterations: 30,
-        base_sigma_px: lk::DESCENT_BASE_SIGMA_PX,
         ..LkParams::default()
+    };
+    let params = LkParams {
+        base_sigma_px: lk::DESCENT_BASE_SIGMA_PX,
+        ..plain.clone()
     };
     params.validate()?;
     let points = lattice_points(a.width(), a.height(), LATTICE.0, LATTICE.1);
@@ -218,30 +227,42 @@ pub fn run(seed: u64, runs: usize, python: Option<&Path>) -> Result<Value, Bench
     std::fs::write(&points_path, points_csv(&points)).map_err(BenchFlowError::Points)?;
 
     let pyramid_1mp_ms = median_ms(runs, || {
-        std::hint::black_box(lk::pyramid_for(&a, &params));
+        std::hint::black_box(lk::pyramid_for(&a, &plain));
     });
-    let (pa, pb) = (lk::pyramid_for(&a, &params), lk::pyramid_for(&b, &params));
-    let mut tracks = lk::track(&pa, &pb, &points, &params)?;
+    let (pa, pb) = (lk::pyramid_for(&a, &plain), lk::pyramid_for(&b, &plain));
+    let plain_tracks = lk::track(&pa, &pb, &points, &plain)?;
     let mut failed = None;
-    let track_1000_ms = median_ms(runs, || match lk::track(&pa, &pb, &points, &params) {
-        Ok(t) => tracks = t,
-        Err(e) => failed = Some(e),
+    let track_1000_ms = median_ms(runs, || {
+        if let Err(e) = lk::track(&pa, &pb, &points, &plain) {
+            failed = Some(e);
+        }
     });
     let frame_1000_ms = median_ms(runs, || {
-        let next = lk::pyramid_for(&b, &params);
-        if let Err(e) = lk::track(&pa, &next, &points, &params) {
+        let next = lk::pyramid_for(&b, &plain);
+        if let Err(e) = lk::track(&pa, &next, &points, &plain) {
             failed = Some(e);
         }
     });
-    let pair_1000_ms = median_ms(runs, || {
-        let (prev, next) = (lk::pyramid_for(&a, &params), lk::pyramid_for(&b, &params));
-        if let Err(e) = lk::track(&prev, &next, &points, &params) {
-            failed = Some(e);
-        }
-    });
+    let time_pair = |p: &LkParams, failed: &mut Option<lk::FlowError>| {
+        median_ms(runs, || {
+            let (prev, next) = (lk::pyramid_for(&a, p), lk::pyramid_for(&b, p));
+            if let Err(e) = lk::track(&prev, &next, &points, p) {
+                *failed = Some(e);
+            }
+        })
+    };
+    let pair_1000_ms = time_pair(&plain, &mut failed);
+    let pair_1000_blur_ms = time_pair(&params, &mut failed);
     if let Some(e) = failed {
         return Err(e.into());
     }
+    let tracks = lk::track(
+        &lk::pyramid_for(&a, &params),
+        &lk::pyramid_for(&b, &params),
+        &points,
+        &params,
+    )?;
+    let plain_score = flow_cmd::score(&plain_tracks, &truth);
     let tracked = tracks.iter().filter(|t| t.is_tracked()).count();
     let mut lost = std::collections::BTreeMap::new();
     for t in tracks.iter().filter(|t| !t.is_tracked()) {
@@ -269,6 +290,8 @@ pub fn run(seed: u64, runs: usize, python: Option<&Path>) -> Result<Value, Bench
         "track_1000_ms": track_1000_ms,
         "frame_1000_ms": frame_1000_ms,
         "pair_1000_ms": pair_1000_ms,
+        "pair_1000_blur_ms": pair_1000_blur_ms,
+        "epe_mean_unblurred_px": plain_score.epe_mean_px,
         "tracked": tracked,
         "lost": lost,
         "scored_points": score.points,
