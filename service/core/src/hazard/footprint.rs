@@ -18,9 +18,9 @@
 //! such shortcut: it is a direct pass over the disc for every centre, O(N·radius²). Both run
 //! over spans of `SPAN` centres of a row, whose running sums and maxima stay in the
 //! first-level cache, with the loops along the centres so that they vectorise; the residual
-//! pass takes four disc cells per sweep over the span (the running values loaded and stored
-//! once for four), and all of it is compiled for the widest vectors the CPU has
-//! ([`crate::simd`]).
+//! pass takes up to eight cells of a chord per sweep over the span (the running values loaded
+//! and stored once for them) and the body's maximum in a second pass over the body's chords,
+//! and all of it is compiled for the widest vectors the CPU has ([`crate::simd`]).
 //!
 //! Measured (1024² at 0.25 m, a 2 m footprint: 201 cells, one core of the 2-core dev VM,
 //! AVX-512): the fit 142 → 66-77 ms, of which the residual pass about 31 ms and the moments
