@@ -8,7 +8,8 @@
 //! one frame's pyramid (the service builds it once per frame: a frame is the next image of one
 //! pair and the previous image of the next); `track_1000` tracks between two built pyramids;
 //! `frame_1000` is what each new frame costs the service, one pyramid and the tracks;
-//! `frame_1000_2_threads` the same with the points shared by two threads, all with
+//! `frame_1000_2_threads` the same with the points shared by two threads and level 1 of the
+//! pyramid built beside level 0 (`pyramid_1mp_2_threads`), all with
 //! [`LkParams::default`]; `frame_1000_blur` with the finest level blurred by
 //! [`DESCENT_BASE_SIGMA_PX`] (as `pinpoint bench flow` tracks), `frame_1000_affine` with the
 //! affine window fit.
@@ -76,6 +77,9 @@ pub fn frames() -> (GrayImage, GrayImage) {
 }
 
 fn bench(c: &mut Criterion) {
+    // The service's allocator policy (pinpointd calls it first thing): each frame's pyramid
+    // (some 5.6 MB) is then served from the heap instead of fresh, page-faulting mappings.
+    pinpoint_core::memory::keep_freed_memory();
     let (a, b) = frames();
     let params = LkParams::default();
     // 1000 points: the first 1000 of a 32 px grid over the frame (32 x 32 = 1024).
@@ -103,6 +107,9 @@ fn bench(c: &mut Criterion) {
         threads: 2,
         ..params.clone()
     };
+    group.bench_function("pyramid_1mp_2_threads", |bench| {
+        bench.iter(|| black_box(pyramid_for(black_box(&b), &two)))
+    });
     group.bench_function("frame_1000_2_threads", |bench| {
         bench.iter(|| {
             let next = pyramid_for(black_box(&b), &two);

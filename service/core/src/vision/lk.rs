@@ -318,11 +318,12 @@ impl Track {
 
 /// Builds the pyramid `params` need for one frame (either image of a pair).
 pub fn pyramid_for(image: &super::GrayImage, params: &LkParams) -> Pyramid {
-    Pyramid::smoothed(
+    Pyramid::build(
         image,
         params.levels,
         params.required_pad(),
         params.base_sigma_px,
+        params.threads,
     )
 }
 
@@ -358,12 +359,15 @@ pub fn track(
     }
     // Contiguous shares keep each thread's points near each other in the image.
     let share = points.len().div_ceil(threads);
+    // The first share is tracked on this thread, the others on spawned ones.
+    let (mine, others) = points.split_at(share.min(points.len()));
     let tracks = std::thread::scope(|scope| {
-        let handles: Vec<_> = points
+        let handles: Vec<_> = others
             .chunks(share)
             .map(|chunk| scope.spawn(move || track_dispatch(prev, next, chunk, params)))
             .collect();
         let mut all = Vec::with_capacity(points.len());
+        all.extend(track_dispatch(prev, next, mine, params));
         for handle in handles {
             match handle.join() {
                 Ok(part) => all.extend(part),

@@ -66,28 +66,48 @@ impl Level {
             .copied()
     }
 
+    /// The level of `image` itself, bordered.
+    #[inline(always)]
     fn from_image(image: &GrayImage, pad: usize) -> Self {
-        let (width, height) = (image.width(), image.height());
-        let stride = width + 2 * pad;
-        let mut buf = vec![0.0f32; stride * (height + 2 * pad)];
-        for (y, src) in image.data().chunks_exact(width).enumerate() {
-            let start = (y + pad) * stride + pad;
-            buf[start..start + width].copy_from_slice(src);
-        }
-        Level::bordered(width, height, pad, buf)
+        Level::assemble(Copied(image), pad)
     }
 
-    /// A level from its padded buffer (inside filled), with the border filled.
-    fn bordered(width: usize, height: usize, pad: usize, image: Vec<f32>) -> Self {
-        let mut level = Level {
+    /// A level whose image rows `rows` makes, written once, in order: every padded row is
+    /// its reflected image row (made again for the border rows: at most `2 pad` of them)
+    /// between its reflected border pixels. No buffer is cleared first, and the border needs
+    /// no second pass.
+    #[inline(always)]
+    fn assemble(mut rows: impl MakeRows, pad: usize) -> Self {
+        let (width, height) = (rows.width(), rows.height());
+        let stride = width + 2 * pad;
+        let left: Vec<usize> = (0..pad)
+            .map(|p| reflect(p as isize - pad as isize, width))
+            .collect();
+        let right: Vec<usize> = (0..pad)
+            .map(|p| reflect((width + p) as isize, width))
+            .collect();
+        let mut image = Vec::with_capacity(stride * (height + 2 * pad));
+        for padded in 0..height + 2 * pad {
+            let start = image.len();
+            image.resize(start + stride, 0.0);
+            let row = &mut image[start..start + stride];
+            let (border, inside) = row.split_at_mut(pad);
+            let (inside, rest) = inside.split_at_mut(width);
+            rows.make(reflect(padded as isize - pad as isize, height), inside);
+            for (b, &x) in border.iter_mut().zip(&left) {
+                *b = inside[x];
+            }
+            for (b, &x) in rest.iter_mut().zip(&right) {
+                *b = inside[x];
+            }
+        }
+        Level {
             width,
             height,
             pad,
-            stride: width + 2 * pad,
+            stride,
             image,
-        };
-        level.fill_border();
-        level
+        }
     }
 
     /// Blurs this level in place by a normalised Gaussian of `sigma_px` (taps to
@@ -155,52 +175,12 @@ impl Level {
     /// The next coarser level: binomial blur and decimation by 2.
     #[inline(always)]
     fn down(&self) -> Self {
-        let width = self.width.div_ceil(2);
-        let height = self.height.div_ceil(2);
-        let pad = self.pad;
-        let stride = width + 2 * pad;
-        let mut buf = vec![0.0f32; stride * (height + 2 * pad)];
-        // Vertical pass into one row covering the source row with 2 border pixels each side,
-        // then the horizontal pass at every second pixel.
-        let span = self.width + 4;
-        let mut column_sums = vec![0.0f32; span];
-        for y in 0..height {
-            let centre = 2 * y + pad;
-            let row = |k: usize| {
-                let start = (centre + k - 2) * self.stride + pad - 2;
-                &self.image[start..start + span]
-            };
-            let (r0, r1, r2, r3, r4) = (row(0), row(1), row(2), row(3), row(4));
-            for (i, sum) in column_sums.iter_mut().enumerate() {
-                *sum = r0[i] + r4[i] + 4.0 * (r1[i] + r3[i]) + 6.0 * r2[i];
-            }
-            let out_start = (y + pad) * stride + pad;
-            let out = &mut buf[out_start..out_start + width];
-            for (x, value) in out.iter_mut().enumerate() {
-                let c = &column_sums[2 * x..2 * x + 5];
-                *value = (c[0] + c[4] + 4.0 * (c[1] + c[3]) + 6.0 * c[2]) * (1.0 / 256.0);
-            }
-        }
-        Level::bordered(width, height, pad, buf)
+        Level::assemble(Decimated::new(self), self.pad)
     }
 
     /// Fills the border by reflection about the edge pixels (reflect-101), clamped to the image.
     fn fill_border(&mut self) {
         let (w, h, pad, stride) = (self.width, self.height, self.pad, self.stride);
-        let reflect = |i: isize, n: usize| -> usize {
-            let n = n as isize;
-            if n == 1 {
-                return 0;
-            }
-            let r = if i < 0 {
-                -i
-            } else if i >= n {
-                2 * (n - 1) - i
-            } else {
-                i
-            };
-            r.clamp(0, n - 1) as usize
-        };
         for y in pad..pad + h {
             let row = y * stride;
             for p in 0..pad {
@@ -223,6 +203,145 @@ impl Level {
     }
 }
 
+/// Index `i` of `0..n` reflected about the ends without repeating them (reflect-101),
+/// clamped into `0..n` where `n` is smaller than the reflection needs.
+fn reflect(i: isize, n: usize) -> usize {
+    let n = n as isize;
+    if n <= 1 {
+        return 0;
+    }
+    let r = if i < 0 {
+        -i
+    } else if i >= n {
+        2 * (n - 1) - i
+    } else {
+        i
+    };
+    r.clamp(0, n - 1) as usize
+}
+
+/// An image without border, row by row.
+trait Rows {
+    fn width(&self) -> usize;
+    fn height(&self) -> usize;
+    /// Row `y < height`, `width` values.
+    fn row(&self, y: usize) -> &[f32];
+}
+
+impl Rows for GrayImage {
+    fn width(&self) -> usize {
+        GrayImage::width(self)
+    }
+
+    fn height(&self) -> usize {
+        GrayImage::height(self)
+    }
+
+    #[inline(always)]
+    fn row(&self, y: usize) -> &[f32] {
+        let w = GrayImage::width(self);
+        &self.data()[y * w..(y + 1) * w]
+    }
+}
+
+impl Rows for Level {
+    fn width(&self) -> usize {
+        self.width
+    }
+
+    fn height(&self) -> usize {
+        self.height
+    }
+
+    #[inline(always)]
+    fn row(&self, y: usize) -> &[f32] {
+        let start = (y + self.pad) * self.stride + self.pad;
+        &self.image[start..start + self.width]
+    }
+}
+
+/// What makes a level's rows for [`Level::assemble`] (a trait, not a closure, so that the
+/// kernel is compiled with the caller's target features).
+trait MakeRows {
+    fn width(&self) -> usize;
+    fn height(&self) -> usize;
+    /// Writes row `y < height` into `out` (`width` values).
+    fn make(&mut self, y: usize, out: &mut [f32]);
+}
+
+/// An image's own rows.
+struct Copied<'a, S>(&'a S);
+
+impl<S: Rows> MakeRows for Copied<'_, S> {
+    fn width(&self) -> usize {
+        self.0.width()
+    }
+
+    fn height(&self) -> usize {
+        self.0.height()
+    }
+
+    #[inline(always)]
+    fn make(&mut self, y: usize, out: &mut [f32]) {
+        out.copy_from_slice(self.0.row(y));
+    }
+}
+
+/// The rows of the level below `source`: the 5 x 5 binomial blur (reflect-101 at the edges)
+/// at every second pixel of every second row. The vertical pass goes into one row covering
+/// the source row with 2 reflected pixels each side, then the horizontal pass decimates.
+struct Decimated<'a, S> {
+    source: &'a S,
+    column_sums: Vec<f32>,
+    /// The 2 + 2 reflected columns of `column_sums` and the ones they copy.
+    edges: [(usize, usize); 4],
+}
+
+impl<'a, S: Rows> Decimated<'a, S> {
+    fn new(source: &'a S) -> Self {
+        let width = source.width();
+        let edges = [0, 1, width + 2, width + 3].map(|i| (i, reflect(i as isize - 2, width) + 2));
+        Decimated {
+            source,
+            column_sums: vec![0.0; width + 6],
+            edges,
+        }
+    }
+}
+
+impl<S: Rows> MakeRows for Decimated<'_, S> {
+    fn width(&self) -> usize {
+        self.source.width().div_ceil(2)
+    }
+
+    fn height(&self) -> usize {
+        self.source.height().div_ceil(2)
+    }
+
+    #[inline(always)]
+    fn make(&mut self, y: usize, out: &mut [f32]) {
+        let (width, height) = (self.source.width(), self.source.height());
+        let centre = 2 * y as isize;
+        let source = self.source;
+        let row = |k: isize| source.row(reflect(centre + k, height));
+        let (r0, r1, r2, r3, r4) = (row(-2), row(-1), row(0), row(1), row(2));
+        let sums = &mut self.column_sums;
+        let inner = &mut sums[2..width + 2];
+        for (i, sum) in inner.iter_mut().enumerate() {
+            *sum = r0[i] + r4[i] + 4.0 * (r1[i] + r3[i]) + 6.0 * r2[i];
+        }
+        for (to, from) in self.edges {
+            sums[to] = sums[from];
+        }
+        // Output `x` takes sums `2x .. 2x + 4`: the pairs `x`, `x + 1` and `x + 2` (an odd
+        // width leaves the last pair half unused, hence 2 spare sums).
+        let pairs = |from: usize| sums[from..].chunks_exact(2);
+        for (((value, a), b), c) in out.iter_mut().zip(pairs(0)).zip(pairs(2)).zip(pairs(4)) {
+            *value = (a[0] + c[0] + 4.0 * (a[1] + b[1]) + 6.0 * b[0]) * (1.0 / 256.0);
+        }
+    }
+}
+
 /// An image pyramid, finest level first.
 #[derive(Debug, Clone)]
 pub struct Pyramid {
@@ -241,10 +360,23 @@ impl Pyramid {
     /// unless it is finite and positive). The coarser levels are built from the image as it
     /// is: their binomial blur already takes out the finer noise.
     pub fn smoothed(image: &GrayImage, levels: usize, pad: usize, base_sigma_px: f32) -> Self {
+        Pyramid::build(image, levels, pad, base_sigma_px, 1)
+    }
+
+    /// As [`Pyramid::smoothed`], on up to `threads` threads (a large frame uses two: level 1
+    /// is made from the image while level 0 is bordered). The levels are the same whatever
+    /// the thread count.
+    pub fn build(
+        image: &GrayImage,
+        levels: usize,
+        pad: usize,
+        base_sigma_px: f32,
+        threads: usize,
+    ) -> Self {
         let blur = base_sigma_px.is_finite() && base_sigma_px > 0.0;
         let base_sigma_px = if blur { base_sigma_px } else { 0.0 };
         Pyramid {
-            levels: build_dispatch(image, levels, pad.max(2), base_sigma_px),
+            levels: build_dispatch(image, levels, pad.max(2), base_sigma_px, threads),
             base_sigma_px,
         }
     }
@@ -269,43 +401,113 @@ impl Pyramid {
     }
 }
 
-/// Runs [`build`] compiled for AVX2 where the CPU has it (twice the lanes of the SSE2
-/// baseline), else as built.
-fn build_dispatch(image: &GrayImage, levels: usize, pad: usize, base_sigma_px: f32) -> Vec<Level> {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        #[allow(unsafe_code)]
-        // SAFETY: a `target_feature` function may only run on a CPU with those features, and
-        // this CPU has AVX2 (checked just above). Nothing else is unsafe about it.
-        return unsafe { build_avx2(image, levels, pad, base_sigma_px) };
+/// Where a frame has at least this many pixels, a second thread builds level 1 (straight
+/// from the image) while the first borders level 0.
+const PARALLEL_MIN_PIXELS: usize = 256 * 256;
+
+/// The levels of [`Pyramid::build`], on up to `threads` threads (two are used at most).
+fn build_dispatch(
+    image: &GrayImage,
+    levels: usize,
+    pad: usize,
+    base_sigma_px: f32,
+    threads: usize,
+) -> Vec<Level> {
+    let split = threads >= 2
+        && levels >= 2
+        && image.width() >= 2
+        && image.height() >= 2
+        && image.width() * image.height() >= PARALLEL_MIN_PIXELS;
+    if !split {
+        let mut all = vec![Level::from_image(image, pad)];
+        finish(&mut all, levels, base_sigma_px);
+        return all;
     }
-    build(image, levels, pad, base_sigma_px)
+    let (base, first) = std::thread::scope(|scope| {
+        let coarse = scope.spawn(|| Step::Down(image, pad).run());
+        let base = Step::Base(image, pad).run();
+        (base, coarse.join())
+    });
+    let first = match first {
+        Ok(level) => level,
+        Err(payload) => std::panic::resume_unwind(payload),
+    };
+    let mut all = vec![base, first];
+    finish(&mut all, levels, base_sigma_px);
+    all
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn build_avx2(image: &GrayImage, levels: usize, pad: usize, base_sigma_px: f32) -> Vec<Level> {
-    build(image, levels, pad, base_sigma_px)
-}
-
-/// The levels of [`Pyramid::smoothed`] (`pad` at least 2, `base_sigma_px` 0 or positive).
-#[inline(always)]
-fn build(image: &GrayImage, levels: usize, pad: usize, base_sigma_px: f32) -> Vec<Level> {
-    let mut all = vec![Level::from_image(image, pad)];
+/// Adds the coarser levels up to `levels` (or until a level is under 2 pixels across), then
+/// blurs level 0 by `base_sigma_px` if it is positive.
+fn finish(all: &mut Vec<Level>, levels: usize, base_sigma_px: f32) {
     while all.len() < levels.max(1) {
         let Some(last) = all.last() else { break };
         if last.width < 2 || last.height < 2 {
             break;
         }
-        let next = last.down();
+        let next = Step::Coarser(last).run();
         all.push(next);
     }
     if base_sigma_px > 0.0
         && let Some(base) = all.first_mut()
     {
-        base.blur(base_sigma_px);
+        blur_dispatch(base, base_sigma_px);
     }
-    all
+}
+
+/// One level's construction, run compiled for AVX2 where the CPU has it.
+enum Step<'a> {
+    /// Level 0: the image, bordered.
+    Base(&'a GrayImage, usize),
+    /// Level 1, straight from the image.
+    Down(&'a GrayImage, usize),
+    /// The level below this one.
+    Coarser(&'a Level),
+}
+
+impl Step<'_> {
+    fn run(self) -> Level {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            #[allow(unsafe_code)]
+            // SAFETY: a `target_feature` function may only run on a CPU with those features,
+            // and this CPU has AVX2 (checked just above). Nothing else is unsafe about it.
+            return unsafe { self.run_avx2() };
+        }
+        self.run_here()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn run_avx2(self) -> Level {
+        self.run_here()
+    }
+
+    #[inline(always)]
+    fn run_here(self) -> Level {
+        match self {
+            Step::Base(image, pad) => Level::from_image(image, pad),
+            Step::Down(image, pad) => Level::assemble(Decimated::new(image), pad),
+            Step::Coarser(level) => level.down(),
+        }
+    }
+}
+
+/// [`Level::blur`], compiled for AVX2 where the CPU has it.
+fn blur_dispatch(level: &mut Level, sigma_px: f32) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        #[allow(unsafe_code)]
+        // SAFETY: as in `Step::run`.
+        return unsafe { blur_avx2(level, sigma_px) };
+    }
+    level.blur(sigma_px);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn blur_avx2(level: &mut Level, sigma_px: f32) {
+    level.blur(sigma_px);
 }
 
 #[cfg(test)]
@@ -384,6 +586,71 @@ mod tests {
         // The coarser levels come from the image as it is.
         for (a, b) in sharp.levels()[1..].iter().zip(&blurred.levels()[1..]) {
             assert_eq!(a.image(), b.image());
+        }
+    }
+
+    /// Every padded pixel of every level computed on its own: the binomial sum over
+    /// reflected source pixels, in the kernels' order of additions.
+    fn reference(image: &GrayImage, levels: usize, pad: usize) -> Vec<Vec<f32>> {
+        let mut out = Vec::new();
+        let (mut w, mut h) = (image.width(), image.height());
+        let mut src: Vec<f32> = image.data().to_vec();
+        for l in 0..levels {
+            if l > 0 {
+                if w < 2 || h < 2 {
+                    break;
+                }
+                let (nw, nh) = (w.div_ceil(2), h.div_ceil(2));
+                let at = |x: isize, y: isize| src[reflect(y, h) * w + reflect(x, w)];
+                let column = |x: isize, y: isize| {
+                    at(x, y - 2)
+                        + at(x, y + 2)
+                        + 4.0 * (at(x, y - 1) + at(x, y + 1))
+                        + 6.0 * at(x, y)
+                };
+                let mut next = Vec::with_capacity(nw * nh);
+                for y in 0..nh as isize {
+                    for x in 0..nw as isize {
+                        let c = |k: isize| column(2 * x + k, 2 * y);
+                        next.push(
+                            (c(-2) + c(2) + 4.0 * (c(-1) + c(1)) + 6.0 * c(0)) * (1.0 / 256.0),
+                        );
+                    }
+                }
+                (w, h, src) = (nw, nh, next);
+            }
+            let mut padded = Vec::new();
+            for y in 0..(h + 2 * pad) as isize {
+                for x in 0..(w + 2 * pad) as isize {
+                    let (sx, sy) = (reflect(x - pad as isize, w), reflect(y - pad as isize, h));
+                    padded.push(src[sy * w + sx]);
+                }
+            }
+            out.push(padded);
+        }
+        out
+    }
+
+    #[test]
+    fn levels_equal_the_pixel_by_pixel_reference_on_one_thread_and_two() {
+        let noise = |w: usize, h: usize| {
+            let data = (0..w * h)
+                .map(|i| ((i as u64).wrapping_mul(2_654_435_761) % 251) as f32)
+                .collect();
+            GrayImage::new("noise", w, h, data).expect("valid")
+        };
+        // Odd sizes, a level thinner than its border, and a frame large enough for two threads.
+        for (w, h, pad) in [(3, 2, 4), (7, 5, 3), (33, 20, 6), (301, 260, 13)] {
+            let image = noise(w, h);
+            let expected = reference(&image, 5, pad);
+            for threads in [1, 2] {
+                let pyramid = Pyramid::build(&image, 5, pad, 0.0, threads);
+                let got: Vec<&[f32]> = pyramid.levels().iter().map(Level::image).collect();
+                assert_eq!(got.len(), expected.len(), "{w} x {h}");
+                for (l, (g, e)) in got.iter().zip(&expected).enumerate() {
+                    assert!(g == e, "{w} x {h}, level {l}, {threads} threads");
+                }
+            }
         }
     }
 
