@@ -243,6 +243,73 @@ impl Entries for Stencil<f64> {
     }
 }
 
+/// A level's matrix in f64 during setup, every cell's nine entries written out:
+/// `a[r * cols + c][(dr + 1) * 3 + (dc + 1)]` couples cell `(r, c)` to `(r + dr, c + dc)`, 0
+/// outside the grid. The setup kernels read it without branches on the stencil's shape.
+struct Full {
+    rows: usize,
+    cols: usize,
+    a: Vec<[f64; 9]>,
+}
+
+impl Full {
+    /// The finest level: the system's 5-point stencil.
+    fn fine(system: &MrfSystem) -> Full {
+        let (rows, cols) = (system.rows, system.cols);
+        let diag = system.diagonal();
+        let (we, ws) = (&system.weight_east, &system.weight_south);
+        let mut a = Vec::with_capacity(rows * cols);
+        for r in 0..rows {
+            for c in 0..cols {
+                let i = r * cols + c;
+                let mut e = [0.0; 9];
+                e[4] = diag[i];
+                if c + 1 < cols {
+                    e[5] = -we[i];
+                }
+                if c > 0 {
+                    e[3] = -we[i - 1];
+                }
+                if r + 1 < rows {
+                    e[7] = -ws[i];
+                }
+                if r > 0 {
+                    e[1] = -ws[i - cols];
+                }
+                a.push(e);
+            }
+        }
+        Full { rows, cols, a }
+    }
+
+    /// A coarse level's symmetric 9-point stencil, written out.
+    fn coarse(st: &Stencil<f64>) -> Full {
+        let (rows, cols) = (st.rows, st.cols);
+        let p = pad(cols);
+        let mut a = Vec::with_capacity(rows * cols);
+        for r in 0..rows {
+            let (up, down) = (r > 0, r + 1 < rows);
+            for c in 0..cols {
+                let (left, right) = (c > 0, c + 1 < cols);
+                let k = p + r * cols + c;
+                let pick = |inside: bool, v: f64| if inside { v } else { 0.0 };
+                a.push([
+                    pick(up && left, st.se[k - cols - 1]),
+                    pick(up, st.s[k - cols]),
+                    pick(up && right, st.sw[k - cols + 1]),
+                    pick(left, st.e[k - 1]),
+                    st.c[k],
+                    pick(right, st.e[k]),
+                    pick(down && left, st.sw[k]),
+                    pick(down, st.s[k]),
+                    pick(down && right, st.se[k]),
+                ]);
+            }
+        }
+        Full { rows, cols, a }
+    }
+}
+
 /// Coarse parents of every fine index of one dimension: `(lo, hi)` (equal when the fine index
 /// is a coarse one or has a single parent) and whether it is a coarse index.
 #[derive(Debug, Clone)]
@@ -351,7 +418,123 @@ impl Transfer {
 }
 
 /// The operator-dependent interpolation of level `a` (see the module docs).
-fn interpolation(a: &impl Entries) -> Transfer {
+fn interpolation(a: &Full) -> Transfer {
+    let (rows, cols) = (a.rows, a.cols);
+    let rp = parents(rows, rows >= MIN_COARSEN);
+    let cp = parents(cols, cols >= MIN_COARSEN);
+    let safe = |num: f64, den: f64| if den > 0.0 { (-num / den) as f32 } else { 0.0 };
+    let mut weight = Vec::with_capacity(rows * cols);
+    for r in 0..rows {
+        for c in 0..cols {
+            let g = &a.a[r * cols + c];
+            weight.push(match (rp.coarse[r], cp.coarse[c]) {
+                (true, true) => [1.0, 0.0, 0.0, 0.0],
+                (true, false) => {
+                    let centre = g[4] + g[1] + g[7];
+                    let west = g[0] + g[3] + g[6];
+                    let east = g[2] + g[5] + g[8];
+                    [safe(west, centre), safe(east, centre), 0.0, 0.0]
+                }
+                (false, true) => {
+                    let centre = g[4] + g[3] + g[5];
+                    let north = g[0] + g[1] + g[2];
+                    let south = g[6] + g[7] + g[8];
+                    [safe(north, centre), 0.0, safe(south, centre), 0.0]
+                }
+                (false, false) => [0.0; 4],
+            });
+        }
+    }
+    // Cells off every coarse line: their own equation, the neighbours interpolated.
+    for r in (0..rows).filter(|&r| !rp.coarse[r]) {
+        for c in (0..cols).filter(|&c| !cp.coarse[c]) {
+            let g = &a.a[r * cols + c];
+            let centre = g[4];
+            if centre <= 0.0 {
+                continue;
+            }
+            let mut w = [0.0f64; 4];
+            for (o, &aij) in g.iter().enumerate() {
+                if o == 4 || aij == 0.0 {
+                    continue;
+                }
+                let (dr, dc) = (o / 3, o % 3);
+                let j = (r + dr - 1) * cols + (c + dc - 1);
+                for (s, &v) in weight[j].iter().enumerate() {
+                    // A neighbour across a row (column) hands its weights to the parents on
+                    // its side; one in line keeps its own parent's side.
+                    let tr = if dr == 1 { s / 2 } else { dr / 2 };
+                    let tc = if dc == 1 { s % 2 } else { dc / 2 };
+                    w[tr * 2 + tc] -= aij * f64::from(v) / centre;
+                }
+            }
+            weight[r * cols + c] = w.map(|v| v as f32);
+        }
+    }
+    Transfer {
+        rows: rp,
+        cols: cp,
+        weight,
+    }
+}
+
+/// The Galerkin operator `Pᵀ A P` (9-point, f64), fine cell by fine cell: the cell's row of
+/// `A P` over the 3 x 3 coarse cells it can reach, then that row scattered through the cell's
+/// own interpolation weights into its parents' centre, east, south-west, south and south-east
+/// entries (the rest follow by symmetry). Every index into the 3 x 3 block stays inside it
+/// (a fine cell's parents and its neighbours' parents lie within one coarse cell of each
+/// other).
+fn galerkin(a: &Full, t: &Transfer) -> Stencil<f64> {
+    let (rows, cols) = (a.rows, a.cols);
+    let (crows, ccols) = t.coarse_shape();
+    let mut st = Stencil::<f64>::zeros(crows, ccols, true);
+    let p = pad(ccols);
+    let (rlo, clo) = (&t.rows.lo, &t.cols.lo);
+    for r in 0..rows {
+        // The block's first coarse row: the lowest parent of the rows r - 1 ..= r + 1.
+        let br = rlo[r.max(1) - 1];
+        for c in 0..cols {
+            let bc = clo[c.max(1) - 1];
+            let i = r * cols + c;
+            let mut ap = [0.0f64; 9];
+            for (o, &aij) in a.a[i].iter().enumerate() {
+                if aij == 0.0 {
+                    continue;
+                }
+                let (rj, cj) = (r + o / 3 - 1, c + o % 3 - 1);
+                let (jr, jc) = (rlo[rj] - br, clo[cj] - bc);
+                for (s, &w) in t.weight[rj * cols + cj].iter().enumerate() {
+                    if w != 0.0 {
+                        ap[(jr + s / 2) * 3 + jc + s % 2] += aij * f64::from(w);
+                    }
+                }
+            }
+            let (ir, ic) = (rlo[r] - br, clo[c] - bc);
+            for (s, &w) in t.weight[i].iter().enumerate() {
+                if w == 0.0 {
+                    continue;
+                }
+                let w = f64::from(w);
+                let (lr, lc) = (ir + s / 2, ic + s % 2);
+                let k = p + (br + lr) * ccols + bc + lc;
+                let at = |dr: usize, dc: usize| ap[(lr + dr) * 3 + lc + dc];
+                st.c[k] += w * at(0, 0);
+                st.e[k] += w * at(0, 1);
+                st.s[k] += w * at(1, 0);
+                st.se[k] += w * at(1, 1);
+                if lc > 0 {
+                    st.sw[k] += w * ap[(lr + 1) * 3 + lc - 1];
+                }
+            }
+        }
+    }
+    st
+}
+
+/// The operator-dependent interpolation through [`Entries`] (the form [`interpolation`] was
+/// first written in, for its test).
+#[cfg(test)]
+fn interpolation_entries(a: &impl Entries) -> Transfer {
     let (rows, cols) = (a.rows(), a.cols());
     let rp = parents(rows, rows >= MIN_COARSEN);
     let cp = parents(cols, cols >= MIN_COARSEN);
@@ -422,73 +605,6 @@ fn interpolation(a: &impl Entries) -> Transfer {
         cols: cp,
         weight,
     }
-}
-
-/// The Galerkin operator `Pᵀ A P` (9-point, f64). Coarse cell by coarse cell: the fine cells
-/// of its interpolation's support (a 3 x 3 box around it), their couplings, and the coarse
-/// parents of those neighbours; only the centre, east, south-west, south and south-east
-/// entries are formed (the rest follow by symmetry). Accumulating into one small local row
-/// keeps the sums in L1 (scattering every fine product into the coarse rows took twice as
-/// long at 512²).
-fn galerkin(a: &impl Entries, t: &Transfer) -> Stencil<f64> {
-    let (rows, cols) = (a.rows(), a.cols());
-    let (crows, ccols) = t.coarse_shape();
-    let mut st = Stencil::<f64>::zeros(crows, ccols, true);
-    let p = pad(ccols);
-    let box_of = |k: usize, n: usize, halved: bool| {
-        if halved {
-            ((2 * k).saturating_sub(1), (2 * k + 1).min(n - 1))
-        } else {
-            (k, k)
-        }
-    };
-    let (rh, ch) = (t.rows.len < rows, t.cols.len < cols);
-    for kr in 0..crows {
-        let (r0, r1) = box_of(kr, rows, rh);
-        for kc in 0..ccols {
-            let (c0, c1) = box_of(kc, cols, ch);
-            let mut row = [0.0f64; 9];
-            for r in r0..=r1 {
-                for c in c0..=c1 {
-                    let wi = t.weight[r * cols + c];
-                    let pi = t.parent_cells(r, c);
-                    let mut wk = 0.0f64;
-                    for s in 0..4 {
-                        if pi[s] == (kr, kc) {
-                            wk += f64::from(wi[s]);
-                        }
-                    }
-                    if wk == 0.0 {
-                        continue;
-                    }
-                    for &(dr, dc) in a.offsets() {
-                        let aij = a.get(r, c, dr, dc);
-                        if aij == 0.0 {
-                            continue;
-                        }
-                        let (rj, cj) = ((r as isize + dr) as usize, (c as isize + dc) as usize);
-                        let wj = t.weight[rj * cols + cj];
-                        let pj = t.parent_cells(rj, cj);
-                        let v = wk * aij;
-                        for (l, &wl) in wj.iter().enumerate() {
-                            let (lr, lc) = pj[l];
-                            let off = (lr + 1 - kr) * 3 + (lc + 1 - kc);
-                            if wl != 0.0 && off >= 4 {
-                                row[off] += v * f64::from(wl);
-                            }
-                        }
-                    }
-                }
-            }
-            let i = p + kr * ccols + kc;
-            st.c[i] = row[4];
-            st.e[i] = row[5];
-            st.sw[i] = row[6];
-            st.s[i] = row[7];
-            st.se[i] = row[8];
-        }
-    }
-    st
 }
 
 /// `Pᵀ A P` by scattering every fine product (the plain form of [`galerkin`], for its test).
@@ -851,18 +967,12 @@ impl Multigrid {
             if rows * cols <= COARSEST_CELLS || (rows < MIN_COARSEN && cols < MIN_COARSEN) {
                 break;
             }
-            let (t, next) = match &current {
-                None => {
-                    let t = interpolation(&Fine(system));
-                    let g = galerkin(&Fine(system), &t);
-                    (t, g)
-                }
-                Some(a) => {
-                    let t = interpolation(a);
-                    let g = galerkin(a, &t);
-                    (t, g)
-                }
+            let full = match &current {
+                None => Full::fine(system),
+                Some(a) => Full::coarse(a),
             };
+            let t = interpolation(&full);
+            let next = galerkin(&full, &t);
             levels.push(Level::new(to_f32(&next), true));
             transfers.push(t);
             current = Some(next);
@@ -1296,13 +1406,14 @@ mod tests {
             let system =
                 MrfSystem::paper(rows, cols, &readings, Some(&img), &PaperParams::default())
                     .unwrap_or_else(|e| panic!("{e}"));
-            let t = interpolation(&Fine(&system));
-            let (a, b) = (
-                galerkin(&Fine(&system), &t),
-                galerkin_scatter(&Fine(&system), &t),
-            );
-            let t2 = interpolation(&a);
-            let (a2, b2) = (galerkin(&a, &t2), galerkin_scatter(&a, &t2));
+            let fine = Full::fine(&system);
+            let t = interpolation(&fine);
+            assert_eq!(t.weight, interpolation_entries(&Fine(&system)).weight);
+            let (a, b) = (galerkin(&fine, &t), galerkin_scatter(&Fine(&system), &t));
+            let coarse = Full::coarse(&a);
+            let t2 = interpolation(&coarse);
+            assert_eq!(t2.weight, interpolation_entries(&a).weight);
+            let (a2, b2) = (galerkin(&coarse, &t2), galerkin_scatter(&a, &t2));
             for (x, y) in [(&a, &b), (&a2, &b2)] {
                 for (u, v) in [
                     (&x.c, &y.c),
