@@ -75,6 +75,8 @@ fn world(fraction: f64, seed: u64) -> (Vec<Reading>, Vec<f32>) {
 }
 
 fn fusion(c: &mut Criterion) {
+    // The service's allocator policy (pinpointd calls it first thing).
+    pinpoint_core::memory::keep_freed_memory();
     let params = PaperParams::default();
     let (readings, image) = world(0.01, 1);
     let system = MrfSystem::paper(SIDE, SIDE, &readings, Some(&image), &params)

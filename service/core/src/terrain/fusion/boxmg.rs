@@ -124,15 +124,19 @@ fn pad(cols: usize) -> usize {
 /// A level's matrix in f64 during setup: `get(r, c, dr, dc)` is the entry between cell
 /// `(r, c)` and `(r + dr, c + dc)` (0 outside the grid).
 trait Entries {
+    #[cfg(test)]
     fn rows(&self) -> usize;
+    #[cfg(test)]
     fn cols(&self) -> usize;
     fn get(&self, r: usize, c: usize, dr: isize, dc: isize) -> f64;
     /// The offsets `(dr, dc)` the stencil can have entries at.
+    #[cfg(test)]
     fn offsets(&self) -> &'static [(isize, isize)] {
         &NINE_POINT
     }
 }
 
+#[cfg(test)]
 const NINE_POINT: [(isize, isize); 9] = [
     (-1, -1),
     (-1, 0),
@@ -144,18 +148,22 @@ const NINE_POINT: [(isize, isize); 9] = [
     (1, 0),
     (1, 1),
 ];
+#[cfg(test)]
 const FIVE_POINT: [(isize, isize); 5] = [(-1, 0), (0, -1), (0, 0), (0, 1), (1, 0)];
 
 /// The finest level: the system's 5-point structure.
 struct Fine<'a>(&'a MrfSystem);
 
 impl Entries for Fine<'_> {
+    #[cfg(test)]
     fn rows(&self) -> usize {
         self.0.rows
     }
+    #[cfg(test)]
     fn cols(&self) -> usize {
         self.0.cols
     }
+    #[cfg(test)]
     fn offsets(&self) -> &'static [(isize, isize)] {
         &FIVE_POINT
     }
@@ -214,9 +222,11 @@ impl<T: Copy + Default> Stencil<T> {
 }
 
 impl Entries for Stencil<f64> {
+    #[cfg(test)]
     fn rows(&self) -> usize {
         self.rows
     }
+    #[cfg(test)]
     fn cols(&self) -> usize {
         self.cols
     }
@@ -243,70 +253,80 @@ impl Entries for Stencil<f64> {
     }
 }
 
-/// A level's matrix in f64 during setup, every cell's nine entries written out:
-/// `a[r * cols + c][(dr + 1) * 3 + (dc + 1)]` couples cell `(r, c)` to `(r + dr, c + dc)`, 0
-/// outside the grid. The setup kernels read it without branches on the stencil's shape.
-struct Full {
-    rows: usize,
-    cols: usize,
-    a: Vec<[f64; 9]>,
+/// A level's matrix in f64 during setup, a cell's nine entries at a time: entry
+/// `3 (dr + 1) + dc + 1` of `row(r, c)` couples cell `(r, c)` to `(r + dr, c + dc)`, 0
+/// outside the grid. The setup
+/// kernels read the stencil through it without branching on its shape, and nothing is
+/// written out (at 1024² that would be 75 MB).
+trait Rows9 {
+    fn shape(&self) -> (usize, usize);
+    fn row(&self, r: usize, c: usize) -> [f64; 9];
 }
 
-impl Full {
-    /// The finest level: the system's 5-point stencil.
-    fn fine(system: &MrfSystem) -> Full {
-        let (rows, cols) = (system.rows, system.cols);
-        let diag = system.diagonal();
-        let (we, ws) = (&system.weight_east, &system.weight_south);
-        let mut a = Vec::with_capacity(rows * cols);
-        for r in 0..rows {
-            for c in 0..cols {
-                let i = r * cols + c;
-                let mut e = [0.0; 9];
-                e[4] = diag[i];
-                if c + 1 < cols {
-                    e[5] = -we[i];
-                }
-                if c > 0 {
-                    e[3] = -we[i - 1];
-                }
-                if r + 1 < rows {
-                    e[7] = -ws[i];
-                }
-                if r > 0 {
-                    e[1] = -ws[i - cols];
-                }
-                a.push(e);
-            }
+/// The finest level: the system's 5-point stencil.
+struct FineRows<'a> {
+    system: &'a MrfSystem,
+    diag: Vec<f64>,
+}
+
+impl<'a> FineRows<'a> {
+    fn new(system: &'a MrfSystem) -> Self {
+        FineRows {
+            system,
+            diag: system.diagonal(),
         }
-        Full { rows, cols, a }
+    }
+}
+
+impl Rows9 for FineRows<'_> {
+    fn shape(&self) -> (usize, usize) {
+        (self.system.rows, self.system.cols)
     }
 
-    /// A coarse level's symmetric 9-point stencil, written out.
-    fn coarse(st: &Stencil<f64>) -> Full {
-        let (rows, cols) = (st.rows, st.cols);
-        let p = pad(cols);
-        let mut a = Vec::with_capacity(rows * cols);
-        for r in 0..rows {
-            let (up, down) = (r > 0, r + 1 < rows);
-            for c in 0..cols {
-                let (left, right) = (c > 0, c + 1 < cols);
-                let k = p + r * cols + c;
-                let pick = |inside: bool, v: f64| if inside { v } else { 0.0 };
-                a.push([
-                    pick(up && left, st.se[k - cols - 1]),
-                    pick(up, st.s[k - cols]),
-                    pick(up && right, st.sw[k - cols + 1]),
-                    pick(left, st.e[k - 1]),
-                    st.c[k],
-                    pick(right, st.e[k]),
-                    pick(down && left, st.sw[k]),
-                    pick(down, st.s[k]),
-                    pick(down && right, st.se[k]),
-                ]);
-            }
-        }
-        Full { rows, cols, a }
+    #[inline(always)]
+    fn row(&self, r: usize, c: usize) -> [f64; 9] {
+        let s = self.system;
+        let (rows, cols) = (s.rows, s.cols);
+        let i = r * cols + c;
+        let pick = |inside: bool, k: usize, w: &[f64]| if inside { -w[k] } else { 0.0 };
+        [
+            0.0,
+            pick(r > 0, i.wrapping_sub(cols), &s.weight_south),
+            0.0,
+            pick(c > 0, i.wrapping_sub(1), &s.weight_east),
+            self.diag[i],
+            pick(c + 1 < cols, i, &s.weight_east),
+            0.0,
+            pick(r + 1 < rows, i, &s.weight_south),
+            0.0,
+        ]
+    }
+}
+
+/// A coarse level's symmetric 9-point stencil.
+impl Rows9 for Stencil<f64> {
+    fn shape(&self) -> (usize, usize) {
+        (self.rows, self.cols)
+    }
+
+    #[inline(always)]
+    fn row(&self, r: usize, c: usize) -> [f64; 9] {
+        let (rows, cols) = (self.rows, self.cols);
+        let (up, down, left, right) = (r > 0, r + 1 < rows, c > 0, c + 1 < cols);
+        let k = pad(cols) + r * cols + c;
+        // Inside the padding every index is valid; outside the grid the entry is 0.
+        let pick = |inside: bool, v: f64| if inside { v } else { 0.0 };
+        [
+            pick(up && left, self.se[k - cols - 1]),
+            pick(up, self.s[k - cols]),
+            pick(up && right, self.sw[k - cols + 1]),
+            pick(left, self.e[k - 1]),
+            self.c[k],
+            pick(right, self.e[k]),
+            pick(down && left, self.sw[k]),
+            pick(down, self.s[k]),
+            pick(down && right, self.se[k]),
+        ]
     }
 }
 
@@ -364,7 +384,7 @@ impl Transfer {
     }
 
     /// The four parents' coarse (row, col).
-    #[inline]
+    #[cfg(test)]
     fn parent_cells(&self, r: usize, c: usize) -> [(usize, usize); 4] {
         let (rl, rh) = (self.rows.lo[r], self.rows.hi[r]);
         let (cl, ch) = (self.cols.lo[c], self.cols.hi[c]);
@@ -418,15 +438,15 @@ impl Transfer {
 }
 
 /// The operator-dependent interpolation of level `a` (see the module docs).
-fn interpolation(a: &Full) -> Transfer {
-    let (rows, cols) = (a.rows, a.cols);
+fn interpolation(a: &impl Rows9) -> Transfer {
+    let (rows, cols) = a.shape();
     let rp = parents(rows, rows >= MIN_COARSEN);
     let cp = parents(cols, cols >= MIN_COARSEN);
     let safe = |num: f64, den: f64| if den > 0.0 { (-num / den) as f32 } else { 0.0 };
     let mut weight = Vec::with_capacity(rows * cols);
     for r in 0..rows {
         for c in 0..cols {
-            let g = &a.a[r * cols + c];
+            let g = a.row(r, c);
             weight.push(match (rp.coarse[r], cp.coarse[c]) {
                 (true, true) => [1.0, 0.0, 0.0, 0.0],
                 (true, false) => {
@@ -448,7 +468,7 @@ fn interpolation(a: &Full) -> Transfer {
     // Cells off every coarse line: their own equation, the neighbours interpolated.
     for r in (0..rows).filter(|&r| !rp.coarse[r]) {
         for c in (0..cols).filter(|&c| !cp.coarse[c]) {
-            let g = &a.a[r * cols + c];
+            let g = a.row(r, c);
             let centre = g[4];
             if centre <= 0.0 {
                 continue;
@@ -484,8 +504,8 @@ fn interpolation(a: &Full) -> Transfer {
 /// entries (the rest follow by symmetry). Every index into the 3 x 3 block stays inside it
 /// (a fine cell's parents and its neighbours' parents lie within one coarse cell of each
 /// other).
-fn galerkin(a: &Full, t: &Transfer) -> Stencil<f64> {
-    let (rows, cols) = (a.rows, a.cols);
+fn galerkin(a: &impl Rows9, t: &Transfer) -> Stencil<f64> {
+    let (rows, cols) = a.shape();
     let (crows, ccols) = t.coarse_shape();
     let mut st = Stencil::<f64>::zeros(crows, ccols, true);
     let p = pad(ccols);
@@ -497,7 +517,7 @@ fn galerkin(a: &Full, t: &Transfer) -> Stencil<f64> {
             let bc = clo[c.max(1) - 1];
             let i = r * cols + c;
             let mut ap = [0.0f64; 9];
-            for (o, &aij) in a.a[i].iter().enumerate() {
+            for (o, &aij) in a.row(r, c).iter().enumerate() {
                 if aij == 0.0 {
                     continue;
                 }
@@ -967,12 +987,19 @@ impl Multigrid {
             if rows * cols <= COARSEST_CELLS || (rows < MIN_COARSEN && cols < MIN_COARSEN) {
                 break;
             }
-            let full = match &current {
-                None => Full::fine(system),
-                Some(a) => Full::coarse(a),
+            let (t, next) = match &current {
+                None => {
+                    let fine = FineRows::new(system);
+                    let t = interpolation(&fine);
+                    let next = galerkin(&fine, &t);
+                    (t, next)
+                }
+                Some(a) => {
+                    let t = interpolation(a);
+                    let next = galerkin(a, &t);
+                    (t, next)
+                }
             };
-            let t = interpolation(&full);
-            let next = galerkin(&full, &t);
             levels.push(Level::new(to_f32(&next), true));
             transfers.push(t);
             current = Some(next);
@@ -1209,9 +1236,11 @@ pub fn solve_with(
                 break;
             }
             let alpha = rz / pap;
-            for i in 0..n {
-                x[i] += alpha * p[i];
-                r[i] -= alpha * ap[i];
+            for (x, p) in x.iter_mut().zip(&p) {
+                *x += alpha * p;
+            }
+            for (r, ap) in r.iter_mut().zip(&ap) {
+                *r -= alpha * ap;
             }
             rnorm = dot(&r, &r).sqrt();
             if rnorm <= goal {
@@ -1221,8 +1250,8 @@ pub fn solve_with(
             let rz_next = dot(&r, &z);
             let beta = rz_next / rz;
             rz = rz_next;
-            for i in 0..n {
-                p[i] = z[i] + beta * p[i];
+            for (p, z) in p.iter_mut().zip(&z) {
+                *p = z + beta * *p;
             }
         }
         // The true residual, not the recurrence's.
@@ -1406,14 +1435,13 @@ mod tests {
             let system =
                 MrfSystem::paper(rows, cols, &readings, Some(&img), &PaperParams::default())
                     .unwrap_or_else(|e| panic!("{e}"));
-            let fine = Full::fine(&system);
+            let fine = FineRows::new(&system);
             let t = interpolation(&fine);
             assert_eq!(t.weight, interpolation_entries(&Fine(&system)).weight);
             let (a, b) = (galerkin(&fine, &t), galerkin_scatter(&Fine(&system), &t));
-            let coarse = Full::coarse(&a);
-            let t2 = interpolation(&coarse);
+            let t2 = interpolation(&a);
             assert_eq!(t2.weight, interpolation_entries(&a).weight);
-            let (a2, b2) = (galerkin(&coarse, &t2), galerkin_scatter(&a, &t2));
+            let (a2, b2) = (galerkin(&a, &t2), galerkin_scatter(&a, &t2));
             for (x, y) in [(&a, &b), (&a2, &b2)] {
                 for (u, v) in [
                     (&x.c, &y.c),

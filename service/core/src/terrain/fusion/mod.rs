@@ -450,24 +450,40 @@ impl MrfSystem {
     /// `out = A x` (both `rows * cols` long).
     pub(crate) fn apply(&self, x: &[f64], out: &mut [f64]) {
         let (rows, cols) = (self.rows, self.cols);
-        for (o, (k, xi)) in out.iter_mut().zip(self.data_weight.iter().zip(x)) {
-            *o = k * xi;
+        if cols == 0 {
+            return;
         }
+        // Row by row, each cell gathering its own couplings (no scatter into the neighbours,
+        // so that every loop vectorises).
         for r in 0..rows {
-            let base = r * cols;
-            for c in 0..cols {
-                let i = base + c;
-                if c + 1 < cols {
-                    let e = self.weight_east[i];
-                    let d = e * (x[i] - x[i + 1]);
-                    out[i] += d;
-                    out[i + 1] -= d;
+            let row = r * cols..(r + 1) * cols;
+            let (o, xr) = (&mut out[row.clone()], &x[row.clone()]);
+            let (k, east) = (
+                &self.data_weight[row.clone()],
+                &self.weight_east[row.clone()],
+            );
+            for ((o, k), x) in o.iter_mut().zip(k).zip(xr) {
+                *o = k * x;
+            }
+            // East and west neighbours.
+            for (((o, w), x), xe) in o.iter_mut().zip(east).zip(xr).zip(&xr[1..]) {
+                *o += w * (x - xe);
+            }
+            for (((o, w), x), xw) in o[1..].iter_mut().zip(east).zip(&xr[1..]).zip(xr) {
+                *o += w * (x - xw);
+            }
+            if r + 1 < rows {
+                let south = &self.weight_south[row.clone()];
+                let below = &x[(r + 1) * cols..(r + 2) * cols];
+                for (((o, w), x), xs) in o.iter_mut().zip(south).zip(xr).zip(below) {
+                    *o += w * (x - xs);
                 }
-                if r + 1 < rows {
-                    let s = self.weight_south[i];
-                    let d = s * (x[i] - x[i + cols]);
-                    out[i] += d;
-                    out[i + cols] -= d;
+            }
+            if r > 0 {
+                let above = (r - 1) * cols..r * cols;
+                let (north, xn) = (&self.weight_south[above.clone()], &x[above]);
+                for (((o, w), x), xn) in o.iter_mut().zip(north).zip(xr).zip(xn) {
+                    *o += w * (x - xn);
                 }
             }
         }
@@ -506,7 +522,8 @@ impl MrfSystem {
 
 /// `Σ a_i b_i`.
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let n = a.len().min(b.len());
+    thin_plate::dot_lanes(&a[..n], &b[..n])
 }
 
 /// A map of `got` cells against a grid of `expected`.

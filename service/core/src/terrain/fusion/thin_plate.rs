@@ -80,7 +80,7 @@
 // checked. Indexing keeps the stencil sweeps plain; see ARCHITECTURE.md.
 #![allow(clippy::indexing_slicing)]
 
-use super::{FusionError, Reading, accumulate, dense, shading_coefficients};
+use super::{FusionError, Reading, accumulate, dense, dot, shading_coefficients};
 
 /// The tension (relative to `μ`) used instead of `τ = 0` when the readings lie on one line
 /// (or in one cell), where the thin-plate energy alone cannot fix a plane.
@@ -172,7 +172,7 @@ impl ThinPlateParams {
 /// The scalar of a stencil: `f64` for the system's operator (CG and every reported residual),
 /// `f32` inside the preconditioner (half the memory traffic, twice the SIMD width; a
 /// preconditioner only has to be close).
-trait Real:
+pub(super) trait Real:
     Copy
     + Default
     + PartialEq
@@ -1687,7 +1687,7 @@ pub fn image_weights(
 
 /// `Σ a_i b_i` with eight partial sums, so that it vectorises (a single running sum is one
 /// dependency chain, which strict floating point may not reorder).
-fn dot_lanes<T: Real>(a: &[T], b: &[T]) -> T {
+pub(super) fn dot_lanes<T: Real>(a: &[T], b: &[T]) -> T {
     const LANES: usize = 8;
     let mut acc = [T::default(); LANES];
     let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
@@ -1702,10 +1702,6 @@ fn dot_lanes<T: Real>(a: &[T], b: &[T]) -> T {
         s = s + *x * *y;
     }
     acc.iter().fold(s, |t, v| t + *v)
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    dot_lanes(a, b)
 }
 
 /// One level of the hierarchy and its buffers (padded, `f32`).
