@@ -754,6 +754,8 @@ struct Level {
     b: Vec<f32>,
     x: Vec<f32>,
     r: Vec<f32>,
+    /// Two rows of scratch for the line solves.
+    lines: Vec<f32>,
 }
 
 impl Level {
@@ -766,6 +768,7 @@ impl Level {
             b: z.clone(),
             x: z.clone(),
             r: z,
+            lines: vec![0.0; 2 * st.cols],
             st,
         }
     }
@@ -784,37 +787,35 @@ impl Level {
 
     /// One smoothing sweep: rows (even, odd) then columns (even, odd), or the reverse.
     fn smooth(&mut self, forward: bool, alternating: bool) {
-        let (st, b, x) = (&self.st, &self.b, &mut self.x);
-        let (xl, yl) = (&self.xlines, &self.ylines);
-        let nine = self.nine;
-        let rows = |x: &mut [f32], colour| {
-            if nine {
-                row_lines::<true>(st, xl, b, x, colour);
-            } else {
-                row_lines::<false>(st, xl, b, x, colour);
-            }
+        // (rows, colour) blocks in order; the reverse sweep runs them backwards.
+        let order: &[(bool, usize)] = match (forward, alternating) {
+            (true, true) => &[(true, 0), (true, 1), (false, 0), (false, 1)],
+            (true, false) => &[(true, 0), (true, 1)],
+            (false, true) => &[(false, 1), (false, 0), (true, 1), (true, 0)],
+            (false, false) => &[(true, 1), (true, 0)],
         };
-        let columns = |x: &mut [f32], colour| {
-            if nine {
-                column_lines::<true>(st, yl, b, x, colour);
-            } else {
-                column_lines::<false>(st, yl, b, x, colour);
-            }
-        };
-        if forward {
-            rows(x, 0);
-            rows(x, 1);
-            if alternating {
-                columns(x, 0);
-                columns(x, 1);
-            }
-        } else {
-            if alternating {
-                columns(x, 1);
-                columns(x, 0);
-            }
-            rows(x, 1);
-            rows(x, 0);
+        for &(rows, colour) in order {
+            self.solve_lines(rows, colour);
+        }
+    }
+
+    /// Solves the rows (`rows`) or the columns of one colour exactly.
+    fn solve_lines(&mut self, rows: bool, colour: usize) {
+        let Level {
+            st,
+            nine,
+            xlines,
+            ylines,
+            b,
+            x,
+            lines,
+            ..
+        } = self;
+        match (rows, *nine) {
+            (true, true) => row_lines::<true>(st, xlines, b, x, colour, lines),
+            (true, false) => row_lines::<false>(st, xlines, b, x, colour, lines),
+            (false, true) => column_lines::<true>(st, ylines, b, x, colour, lines),
+            (false, false) => column_lines::<false>(st, ylines, b, x, colour, lines),
         }
     }
 }
@@ -839,100 +840,179 @@ fn residual<const NINE: bool>(st: &Stencil<f32>, b: &[f32], x: &[f32], out: &mut
     }
 }
 
-/// The right-hand side of cell `k`'s row block: `b` less its couplings to the rows above
-/// and below.
+/// The `cols` values of `v` from `start`: one row of a padded array, or its neighbours'.
 #[inline(always)]
-fn row_rhs<const NINE: bool>(st: &Stencil<f32>, b: &[f32], x: &[f32], k: usize) -> f32 {
-    let cols = st.cols;
-    let mut rhs = b[k] - st.s[k] * x[k + cols] - st.s[k - cols] * x[k - cols];
-    if NINE {
-        rhs -= st.se[k] * x[k + cols + 1]
-            + st.se[k - cols - 1] * x[k - cols - 1]
-            + st.sw[k] * x[k + cols - 1]
-            + st.sw[k - cols + 1] * x[k - cols + 1];
-    }
-    rhs
+fn window(v: &[f32], start: usize, cols: usize) -> &[f32] {
+    &v[start..start + cols]
 }
 
-/// Solves the rows `colour, colour + 2, ...` exactly, the other rows held. Two rows of the
-/// colour at a time: the Thomas recurrences are latency-bound, and two independent chains
-/// overlap.
+/// `h = b − (the couplings of the row starting at padded index `k0` to the rows above and
+/// below) x`, the right-hand side of that row's block. The rows above and below are of the
+/// other colour, not changed while the row is solved. Slices of exactly one row, so that it
+/// vectorises.
+#[inline(always)]
+fn vertical_rhs<const NINE: bool>(
+    st: &Stencil<f32>,
+    b: &[f32],
+    x: &[f32],
+    k0: usize,
+    h: &mut [f32],
+) {
+    let n = st.cols;
+    let w = |v, at| window(v, at, n);
+    let (bb, s, sn) = (w(b, k0), w(&st.s, k0), w(&st.s, k0 - n));
+    let (xs, xn) = (w(x, k0 + n), w(x, k0 - n));
+    let h = &mut h[..n];
+    for c in 0..n {
+        h[c] = bb[c] - s[c] * xs[c] - sn[c] * xn[c];
+    }
+    if NINE {
+        let (se, sen, sw, swn) = (
+            w(&st.se, k0),
+            w(&st.se, k0 - n - 1),
+            w(&st.sw, k0),
+            w(&st.sw, k0 - n + 1),
+        );
+        let (xse, xnw, xsw, xne) = (
+            w(x, k0 + n + 1),
+            w(x, k0 - n - 1),
+            w(x, k0 + n - 1),
+            w(x, k0 - n + 1),
+        );
+        for c in 0..n {
+            h[c] -= se[c] * xse[c] + sen[c] * xnw[c] + sw[c] * xsw[c] + swn[c] * xne[c];
+        }
+    }
+}
+
+/// Solves the rows `colour, colour + 2, ...` exactly, the other rows held. Each row's
+/// right-hand side first (vectorised, into `h`), then the Thomas recurrences, two rows of the
+/// colour at a time: they are latency-bound, and two independent chains overlap.
 fn row_lines<const NINE: bool>(
     st: &Stencil<f32>,
     f: &LineFactors,
     b: &[f32],
     x: &mut [f32],
     colour: usize,
+    h: &mut [f32],
 ) {
     let cols = st.cols;
     let p = pad(cols);
+    let (h1, h2) = h.split_at_mut(cols);
     let mut r = colour;
     while r < st.rows {
         let b1 = p + r * cols;
         if r + 2 < st.rows {
             let b2 = b1 + 2 * cols;
+            vertical_rhs::<NINE>(st, b, x, b1, h1);
+            vertical_rhs::<NINE>(st, b, x, b2, h2);
+            let (w1, w2) = (window(&st.e, b1 - 1, cols), window(&st.e, b2 - 1, cols));
+            let (i1, i2) = (window(&f.inv, b1, cols), window(&f.inv, b2, cols));
             let (mut p1, mut p2) = (0.0f32, 0.0f32);
             for c in 0..cols {
-                let (k1, k2) = (b1 + c, b2 + c);
-                let h1 = row_rhs::<NINE>(st, b, x, k1);
-                let h2 = row_rhs::<NINE>(st, b, x, k2);
-                p1 = (h1 - st.e[k1 - 1] * p1) * f.inv[k1];
-                p2 = (h2 - st.e[k2 - 1] * p2) * f.inv[k2];
-                x[k1] = p1;
-                x[k2] = p2;
+                p1 = (h1[c] - w1[c] * p1) * i1[c];
+                p2 = (h2[c] - w2[c] * p2) * i2[c];
+                h1[c] = p1;
+                h2[c] = p2;
             }
+            let (u1, u2) = (window(&f.up, b1, cols), window(&f.up, b2, cols));
             let (mut n1, mut n2) = (0.0f32, 0.0f32);
             for c in (0..cols).rev() {
-                let (k1, k2) = (b1 + c, b2 + c);
-                n1 = x[k1] - f.up[k1] * n1;
-                n2 = x[k2] - f.up[k2] * n2;
-                x[k1] = n1;
-                x[k2] = n2;
+                n1 = h1[c] - u1[c] * n1;
+                n2 = h2[c] - u2[c] * n2;
+                h1[c] = n1;
+                h2[c] = n2;
             }
+            x[b1..b1 + cols].copy_from_slice(&h1[..cols]);
+            x[b2..b2 + cols].copy_from_slice(&h2[..cols]);
             r += 4;
         } else {
+            vertical_rhs::<NINE>(st, b, x, b1, h1);
+            let (w1, i1) = (window(&st.e, b1 - 1, cols), window(&f.inv, b1, cols));
             let mut prev = 0.0f32;
-            for k in b1..b1 + cols {
-                prev = (row_rhs::<NINE>(st, b, x, k) - st.e[k - 1] * prev) * f.inv[k];
-                x[k] = prev;
+            for c in 0..cols {
+                prev = (h1[c] - w1[c] * prev) * i1[c];
+                h1[c] = prev;
             }
+            let u1 = window(&f.up, b1, cols);
             let mut next = 0.0f32;
-            for k in (b1..b1 + cols).rev() {
-                next = x[k] - f.up[k] * next;
-                x[k] = next;
+            for c in (0..cols).rev() {
+                next = h1[c] - u1[c] * next;
+                h1[c] = next;
             }
+            x[b1..b1 + cols].copy_from_slice(&h1[..cols]);
             r += 2;
         }
     }
 }
 
-/// Solves the columns `colour, colour + 2, ...` exactly, the other columns held.
+/// Solves the columns `colour, colour + 2, ...` exactly, the other columns held: the forward
+/// elimination row by row, each row computed for every column (vectorised, into `h`; the
+/// other colour's values are discarded) and the colour's cells taken, then the back
+/// substitution.
 fn column_lines<const NINE: bool>(
     st: &Stencil<f32>,
     f: &LineFactors,
     b: &[f32],
     x: &mut [f32],
     colour: usize,
+    h: &mut [f32],
 ) {
     let (rows, cols) = (st.rows, st.cols);
     let p = pad(cols);
+    let n = cols;
+    let h = &mut h[..n];
     for r in 0..rows {
-        let base = p + r * cols;
-        for k in (base + colour..base + cols).step_by(2) {
-            let mut rhs = b[k] - st.e[k] * x[k + 1] - st.e[k - 1] * x[k - 1];
+        let k0 = p + r * cols;
+        {
+            let w = |v, at| window(v, at, n);
+            let (bb, e, ew, s, inv) = (
+                w(b, k0),
+                w(&st.e, k0),
+                w(&st.e, k0 - 1),
+                w(&st.s, k0 - n),
+                w(&f.inv, k0),
+            );
+            let (xe, xw, xn) = (w(x, k0 + 1), w(x, k0 - 1), w(x, k0 - n));
             if NINE {
-                rhs -= st.se[k] * x[k + cols + 1]
-                    + st.se[k - cols - 1] * x[k - cols - 1]
-                    + st.sw[k] * x[k + cols - 1]
-                    + st.sw[k - cols + 1] * x[k - cols + 1];
+                let (se, sen, sw, swn) = (
+                    w(&st.se, k0),
+                    w(&st.se, k0 - n - 1),
+                    w(&st.sw, k0),
+                    w(&st.sw, k0 - n + 1),
+                );
+                let (xse, xnw, xsw, xne) = (
+                    w(x, k0 + n + 1),
+                    w(x, k0 - n - 1),
+                    w(x, k0 + n - 1),
+                    w(x, k0 - n + 1),
+                );
+                for c in 0..n {
+                    let rhs = bb[c]
+                        - e[c] * xe[c]
+                        - ew[c] * xw[c]
+                        - (se[c] * xse[c] + sen[c] * xnw[c] + sw[c] * xsw[c] + swn[c] * xne[c]);
+                    h[c] = (rhs - s[c] * xn[c]) * inv[c];
+                }
+            } else {
+                for c in 0..n {
+                    let rhs = bb[c] - e[c] * xe[c] - ew[c] * xw[c];
+                    h[c] = (rhs - s[c] * xn[c]) * inv[c];
+                }
             }
-            x[k] = (rhs - st.s[k - cols] * x[k - cols]) * f.inv[k];
+        }
+        let row = &mut x[k0..k0 + n];
+        for c in (colour..n).step_by(2) {
+            row[c] = h[c];
         }
     }
     for r in (0..rows).rev() {
-        let base = p + r * cols;
-        for k in (base + colour..base + cols).step_by(2) {
-            x[k] -= f.up[k] * x[k + cols];
+        let k0 = p + r * cols;
+        let (head, tail) = x.split_at_mut(k0 + n);
+        let (row, below) = (&mut head[k0..], &tail[..n]);
+        let up = window(&f.up, k0, n);
+        for c in (colour..n).step_by(2) {
+            row[c] -= up[c] * below[c];
         }
     }
 }
