@@ -754,7 +754,7 @@ struct Level {
     b: Vec<f32>,
     x: Vec<f32>,
     r: Vec<f32>,
-    /// Two rows of scratch for the line solves.
+    /// [`ROW_GROUP`] rows of scratch for the line solves.
     lines: Vec<f32>,
 }
 
@@ -768,7 +768,7 @@ impl Level {
             b: z.clone(),
             x: z.clone(),
             r: z,
-            lines: vec![0.0; 2 * st.cols],
+            lines: vec![0.0; ROW_GROUP * st.cols],
             st,
         }
     }
@@ -885,9 +885,12 @@ fn vertical_rhs<const NINE: bool>(
     }
 }
 
-/// Solves the rows `colour, colour + 2, ...` exactly, the other rows held. Each row's
-/// right-hand side first (vectorised, into `h`), then the Thomas recurrences, two rows of the
-/// colour at a time: they are latency-bound, and two independent chains overlap.
+/// Rows of one colour solved together: their Thomas recurrences are latency-bound, and
+/// independent chains overlap.
+const ROW_GROUP: usize = 2;
+
+/// Solves the rows `colour, colour + 2, ...` exactly, the other rows held: [`ROW_GROUP`] rows
+/// of the colour at a time, the last few one by one.
 fn row_lines<const NINE: bool>(
     st: &Stencil<f32>,
     f: &LineFactors,
@@ -896,54 +899,68 @@ fn row_lines<const NINE: bool>(
     colour: usize,
     h: &mut [f32],
 ) {
-    let cols = st.cols;
-    let p = pad(cols);
-    let (h1, h2) = h.split_at_mut(cols);
     let mut r = colour;
     while r < st.rows {
-        let b1 = p + r * cols;
-        if r + 2 < st.rows {
-            let b2 = b1 + 2 * cols;
-            vertical_rhs::<NINE>(st, b, x, b1, h1);
-            vertical_rhs::<NINE>(st, b, x, b2, h2);
-            let (w1, w2) = (window(&st.e, b1 - 1, cols), window(&st.e, b2 - 1, cols));
-            let (i1, i2) = (window(&f.inv, b1, cols), window(&f.inv, b2, cols));
-            let (mut p1, mut p2) = (0.0f32, 0.0f32);
-            for c in 0..cols {
-                p1 = (h1[c] - w1[c] * p1) * i1[c];
-                p2 = (h2[c] - w2[c] * p2) * i2[c];
-                h1[c] = p1;
-                h2[c] = p2;
-            }
-            let (u1, u2) = (window(&f.up, b1, cols), window(&f.up, b2, cols));
-            let (mut n1, mut n2) = (0.0f32, 0.0f32);
-            for c in (0..cols).rev() {
-                n1 = h1[c] - u1[c] * n1;
-                n2 = h2[c] - u2[c] * n2;
-                h1[c] = n1;
-                h2[c] = n2;
-            }
-            x[b1..b1 + cols].copy_from_slice(&h1[..cols]);
-            x[b2..b2 + cols].copy_from_slice(&h2[..cols]);
-            r += 4;
+        if r + 2 * (ROW_GROUP - 1) < st.rows {
+            row_group::<NINE, ROW_GROUP>(st, f, b, x, r, h);
+            r += 2 * ROW_GROUP;
         } else {
-            vertical_rhs::<NINE>(st, b, x, b1, h1);
-            let (w1, i1) = (window(&st.e, b1 - 1, cols), window(&f.inv, b1, cols));
-            let mut prev = 0.0f32;
-            for c in 0..cols {
-                prev = (h1[c] - w1[c] * prev) * i1[c];
-                h1[c] = prev;
-            }
-            let u1 = window(&f.up, b1, cols);
-            let mut next = 0.0f32;
-            for c in (0..cols).rev() {
-                next = h1[c] - u1[c] * next;
-                h1[c] = next;
-            }
-            x[b1..b1 + cols].copy_from_slice(&h1[..cols]);
+            row_group::<NINE, 1>(st, f, b, x, r, h);
             r += 2;
         }
     }
+}
+
+/// Solves the rows `r, r + 2, ..., r + 2 (G − 1)`: each row's right-hand side first
+/// (vectorised, into `G` rows of `h`), then the `G` forward and backward recurrences side by
+/// side, then the rows stored.
+#[inline(always)]
+fn row_group<const NINE: bool, const G: usize>(
+    st: &Stencil<f32>,
+    f: &LineFactors,
+    b: &[f32],
+    x: &mut [f32],
+    r: usize,
+    h: &mut [f32],
+) {
+    let cols = st.cols;
+    let p = pad(cols);
+    let start: [usize; G] = std::array::from_fn(|j| p + (r + 2 * j) * cols);
+    let mut hs: [&mut [f32]; G] = split_rows(h, cols);
+    for (hj, &k0) in hs.iter_mut().zip(&start) {
+        vertical_rhs::<NINE>(st, b, x, k0, hj);
+    }
+    let west: [&[f32]; G] = start.map(|k0| window(&st.e, k0 - 1, cols));
+    let inv: [&[f32]; G] = start.map(|k0| window(&f.inv, k0, cols));
+    let mut chain = [0.0f32; G];
+    for c in 0..cols {
+        for j in 0..G {
+            chain[j] = (hs[j][c] - west[j][c] * chain[j]) * inv[j][c];
+            hs[j][c] = chain[j];
+        }
+    }
+    let up: [&[f32]; G] = start.map(|k0| window(&f.up, k0, cols));
+    let mut chain = [0.0f32; G];
+    for c in (0..cols).rev() {
+        for j in 0..G {
+            chain[j] = hs[j][c] - up[j][c] * chain[j];
+            hs[j][c] = chain[j];
+        }
+    }
+    for (hj, &k0) in hs.iter().zip(&start) {
+        x[k0..k0 + cols].copy_from_slice(hj);
+    }
+}
+
+/// The first `G` rows of `cols` values of `h` (which holds at least that many).
+#[inline(always)]
+fn split_rows<const G: usize>(h: &mut [f32], cols: usize) -> [&mut [f32]; G] {
+    let mut rest = h;
+    std::array::from_fn(|_| {
+        let (row, tail) = std::mem::take(&mut rest).split_at_mut(cols);
+        rest = tail;
+        row
+    })
 }
 
 /// Solves the columns `colour, colour + 2, ...` exactly, the other columns held: the forward
