@@ -391,8 +391,100 @@ impl Transfer {
         [(rl, cl), (rl, ch), (rh, cl), (rh, ch)]
     }
 
+    /// Whether both dimensions are halved (every level but the last few small ones): then a
+    /// fine index `i` has the parent `i / 2`, and an odd one also `i / 2 + 1` (its slot 1)
+    /// where that exists.
+    fn halved(&self) -> bool {
+        self.rows.len < self.rows.lo.len() && self.cols.len < self.cols.lo.len()
+    }
+
+    /// [`Transfer::restrict`] of a halved transfer, gathered coarse cell by coarse cell: the
+    /// fine rows `2R − 1` (through its upper parent, slot 1), `2R` and `2R + 1`, each at the
+    /// columns `2C − 1` (slot 1), `2C` and `2C + 1`.
+    fn restrict_halved(&self, fine: &[f32], cols: usize, coarse: &mut [f32]) {
+        let rows = self.rows.lo.len();
+        let (crows, ccols) = self.coarse_shape();
+        let (fp, cp) = (pad(cols), pad(ccols));
+        for cr in 0..crows {
+            let mut taps = [(0usize, 0usize); 3];
+            let mut n = 0;
+            for (fr, slot) in [
+                (2 * cr as isize - 1, 1),
+                (2 * cr as isize, 0),
+                (2 * cr as isize + 1, 0),
+            ] {
+                if fr >= 0 && (fr as usize) < rows {
+                    taps[n] = (fr as usize, slot);
+                    n += 1;
+                }
+            }
+            let out = &mut coarse[cp + cr * ccols..cp + (cr + 1) * ccols];
+            for (cc, o) in out.iter_mut().enumerate() {
+                let c = 2 * cc;
+                let mut acc = 0.0f32;
+                for &(fr, a) in &taps[..n] {
+                    let i = fr * cols + c;
+                    if cc > 0 {
+                        acc += self.weight[i - 1][2 * a + 1] * fine[fp + i - 1];
+                    }
+                    acc += self.weight[i][2 * a] * fine[fp + i];
+                    if c + 1 < cols {
+                        acc += self.weight[i + 1][2 * a] * fine[fp + i + 1];
+                    }
+                }
+                *o = acc;
+            }
+        }
+    }
+
+    /// [`Transfer::prolong`] of a halved transfer: fine row `r` from coarse rows `r / 2`
+    /// (and `r / 2 + 1` if `r` is odd), by column pairs `2C`, `2C + 1`.
+    fn prolong_halved(&self, coarse: &[f32], fine: &mut [f32], cols: usize, add: bool) {
+        let rows = self.rows.lo.len();
+        let (crows, ccols) = self.coarse_shape();
+        let (fp, cp) = (pad(cols), pad(ccols));
+        // Where the fine width is even, its last (odd) column has no second parent: a coarse
+        // row is read one value past its end there (the next row's first value, or the
+        // padding) under a weight of 0.
+        let coarse_row = |cr: usize| &coarse[cp + cr * ccols..cp + cr * ccols + ccols + 1];
+        for r in 0..rows {
+            let lo = coarse_row(r / 2);
+            let hi = (r % 2 == 1 && r / 2 + 1 < crows).then(|| coarse_row(r / 2 + 1));
+            let out = &mut fine[fp + r * cols..fp + (r + 1) * cols];
+            let w = &self.weight[r * cols..(r + 1) * cols];
+            for (c, (o, w)) in out.iter_mut().zip(w).enumerate() {
+                let cc = c / 2;
+                let mut v = w[0] * lo[cc];
+                let odd = c % 2 == 1;
+                if odd {
+                    v += w[1] * lo[cc + 1];
+                }
+                if let Some(hi) = hi {
+                    v += w[2] * hi[cc];
+                    if odd {
+                        v += w[3] * hi[cc + 1];
+                    }
+                }
+                if add {
+                    *o += v;
+                } else {
+                    *o = v;
+                }
+            }
+        }
+    }
+
     /// `coarse = Pᵀ fine` (padded vectors).
     fn restrict(&self, fine: &[f32], fine_cols: usize, coarse: &mut [f32]) {
+        if self.halved() {
+            self.restrict_halved(fine, fine_cols, coarse);
+        } else {
+            self.restrict_parents(fine, fine_cols, coarse);
+        }
+    }
+
+    /// [`Transfer::restrict`] through the parent tables, for any transfer.
+    fn restrict_parents(&self, fine: &[f32], fine_cols: usize, coarse: &mut [f32]) {
         let (_, ccols) = self.coarse_shape();
         let (fp, cp) = (pad(fine_cols), pad(ccols));
         coarse.iter_mut().for_each(|v| *v = 0.0);
@@ -414,6 +506,15 @@ impl Transfer {
 
     /// `fine (+)= P coarse` (padded vectors).
     fn prolong(&self, coarse: &[f32], fine: &mut [f32], fine_cols: usize, add: bool) {
+        if self.halved() {
+            self.prolong_halved(coarse, fine, fine_cols, add);
+        } else {
+            self.prolong_parents(coarse, fine, fine_cols, add);
+        }
+    }
+
+    /// [`Transfer::prolong`] through the parent tables, for any transfer.
+    fn prolong_parents(&self, coarse: &[f32], fine: &mut [f32], fine_cols: usize, add: bool) {
         let (_, ccols) = self.coarse_shape();
         let (fp, cp) = (pad(fine_cols), pad(ccols));
         let fine_rows = self.rows.lo.len();
@@ -1389,6 +1490,13 @@ mod tests {
             .collect()
     }
 
+    fn max_diff32(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
     fn max_diff(a: &[f64], b: &[f64]) -> f64 {
         a.iter()
             .zip(b)
@@ -1521,6 +1629,48 @@ mod tests {
             let amg = multigrid::solve(&system, None, 1e-11, 500).unwrap_or_else(|e| panic!("{e}"));
             let diff = max_diff(&amg.elevation_m, &s.elevation_m);
             assert!(diff < 1e-3, "{rows} x {cols}: {diff} m");
+        }
+    }
+
+    #[test]
+    fn the_halved_transfers_equal_the_parent_tables_and_are_adjoint() {
+        for (rows, cols) in [(20, 23), (17, 16), (16, 16), (9, 11)] {
+            let readings = sample(rows, cols, 3, |r, c| r - c);
+            let img = image(rows, cols);
+            let system =
+                MrfSystem::paper(rows, cols, &readings, Some(&img), &PaperParams::default())
+                    .unwrap_or_else(|e| panic!("{e}"));
+            let t = interpolation(&FineRows::new(&system));
+            assert!(t.halved());
+            let (crows, ccols) = t.coarse_shape();
+            let padded = |n: usize, w: usize, f: &dyn Fn(usize) -> f32| {
+                let mut v = vec![0.0f32; n + 2 * pad(w)];
+                for i in 0..n {
+                    v[pad(w) + i] = f(i);
+                }
+                v
+            };
+            let fine = padded(rows * cols, cols, &|i| ((i * 37) % 11) as f32 - 5.0);
+            let coarse = padded(crows * ccols, ccols, &|i| ((i * 13) % 7) as f32 - 3.0);
+            let (mut r1, mut r2) = (coarse.clone(), coarse.clone());
+            t.restrict_halved(&fine, cols, &mut r1);
+            t.restrict_parents(&fine, cols, &mut r2);
+            assert!(max_diff32(&r1, &r2) < 1e-5, "{rows} x {cols}: restrict");
+            let (mut p1, mut p2) = (fine.clone(), fine.clone());
+            t.prolong_halved(&coarse, &mut p1, cols, true);
+            t.prolong_parents(&coarse, &mut p2, cols, true);
+            assert!(p1 == p2, "{rows} x {cols}: prolong");
+            // <R f, c> = <f, P c>.
+            let mut pc = vec![0.0f32; fine.len()];
+            t.prolong(&coarse, &mut pc, cols, false);
+            let dot32 = |a: &[f32], b: &[f32]| -> f64 {
+                a.iter()
+                    .zip(b)
+                    .map(|(x, y)| f64::from(*x) * f64::from(*y))
+                    .sum()
+            };
+            let (lhs, rhs) = (dot32(&r1, &coarse), dot32(&fine, &pc));
+            assert!((lhs - rhs).abs() < 1e-6 * lhs.abs().max(1.0), "{lhs} {rhs}");
         }
     }
 
