@@ -606,6 +606,9 @@ fn interpolation(a: &impl Rows9) -> Transfer {
 /// (a fine cell's parents and its neighbours' parents lie within one coarse cell of each
 /// other).
 fn galerkin(a: &impl Rows9, t: &Transfer) -> Stencil<f64> {
+    if t.halved() {
+        return galerkin_halved(a, t);
+    }
     let (rows, cols) = a.shape();
     let (crows, ccols) = t.coarse_shape();
     let mut st = Stencil::<f64>::zeros(crows, ccols, true);
@@ -650,6 +653,101 @@ fn galerkin(a: &impl Rows9, t: &Transfer) -> Stencil<f64> {
         }
     }
     st
+}
+
+/// [`galerkin`] where both dimensions halve. Then where everything lies in the 3 x 3 coarse
+/// block follows from the parities of the fine cell's row and column alone, so each of the
+/// four parity classes is compiled with its block positions and its possible interpolation
+/// weights fixed (see [`galerkin_cell`]).
+fn galerkin_halved(a: &impl Rows9, t: &Transfer) -> Stencil<f64> {
+    let (rows, cols) = a.shape();
+    let (crows, ccols) = t.coarse_shape();
+    let mut st = Stencil::<f64>::zeros(crows, ccols, true);
+    for r in 0..rows {
+        for c in 0..cols {
+            match (r % 2 == 1, c % 2 == 1) {
+                (false, false) => galerkin_cell::<false, false>(a, t, &mut st, r, c),
+                (false, true) => galerkin_cell::<false, true>(a, t, &mut st, r, c),
+                (true, false) => galerkin_cell::<true, false>(a, t, &mut st, r, c),
+                (true, true) => galerkin_cell::<true, true>(a, t, &mut st, r, c),
+            }
+        }
+    }
+    st
+}
+
+/// Block position, in one dimension, of the parents of the neighbour `d` (0, 1, 2 for
+/// −1, 0, +1) of a fine index of parity `odd`, slot 0. The block starts at coarse index
+/// `i / 2 − 1` for an even fine index `i` and at `i / 2` for an odd one.
+const fn block_position(odd: bool, d: usize) -> usize {
+    if odd {
+        // 2K + 1: the neighbours 2K (parent K), 2K + 1 (K, K + 1), 2K + 2 (K + 1).
+        [0, 0, 1][d]
+    } else {
+        // 2K: the neighbours 2K − 1 (K − 1, K), 2K (K), 2K + 1 (K, K + 1).
+        [0, 1, 1][d]
+    }
+}
+
+/// Whether the neighbour `d` of a fine index of parity `odd` is itself odd (and so can have
+/// a second parent, slot 1).
+const fn neighbour_odd(odd: bool, d: usize) -> bool {
+    odd == (d == 1)
+}
+
+/// One fine cell's part of `Pᵀ A P` (a halved transfer): its row of `A P` over the 3 x 3
+/// coarse block, then scattered through its own weights into its parents' entries.
+#[inline(always)]
+fn galerkin_cell<const ODD_R: bool, const ODD_C: bool>(
+    a: &impl Rows9,
+    t: &Transfer,
+    st: &mut Stencil<f64>,
+    r: usize,
+    c: usize,
+) {
+    let cols = t.cols.lo.len();
+    let row = a.row(r, c);
+    let mut ap = [0.0f64; 9];
+    for (o, &aij) in row.iter().enumerate() {
+        if aij == 0.0 {
+            continue;
+        }
+        let (dr, dc) = (o / 3, o % 3);
+        let w = t.weight[(r + dr - 1) * cols + c + dc - 1];
+        let (jr, jc) = (block_position(ODD_R, dr), block_position(ODD_C, dc));
+        let (two_r, two_c) = (neighbour_odd(ODD_R, dr), neighbour_odd(ODD_C, dc));
+        ap[jr * 3 + jc] += aij * f64::from(w[0]);
+        if two_c {
+            ap[jr * 3 + jc + 1] += aij * f64::from(w[1]);
+        }
+        if two_r {
+            ap[(jr + 1) * 3 + jc] += aij * f64::from(w[2]);
+            if two_c {
+                ap[(jr + 1) * 3 + jc + 1] += aij * f64::from(w[3]);
+            }
+        }
+    }
+    let ccols = st.cols;
+    let p = pad(ccols);
+    // The cell's own parents: block position 1 (even) or 0 and 1 (odd).
+    let (own_r, own_c) = (usize::from(!ODD_R), usize::from(!ODD_C));
+    let wi = t.weight[r * cols + c];
+    for (s, &w) in wi.iter().enumerate() {
+        let (sa, sb) = (s / 2, s % 2);
+        if (sa == 1 && !ODD_R) || (sb == 1 && !ODD_C) || w == 0.0 {
+            continue;
+        }
+        let w = f64::from(w);
+        let (lr, lc) = (own_r + sa, own_c + sb);
+        let k = p + (r / 2 + sa) * ccols + c / 2 + sb;
+        st.c[k] += w * ap[lr * 3 + lc];
+        st.e[k] += w * ap[lr * 3 + lc + 1];
+        st.s[k] += w * ap[(lr + 1) * 3 + lc];
+        st.se[k] += w * ap[(lr + 1) * 3 + lc + 1];
+        if lc > 0 {
+            st.sw[k] += w * ap[(lr + 1) * 3 + lc - 1];
+        }
+    }
 }
 
 /// The operator-dependent interpolation through [`Entries`] (the form [`interpolation`] was
