@@ -924,11 +924,17 @@ fn line_factors(st: &Stencil<f32>, rows_dir: bool) -> LineFactors {
         up[k]
     };
     if rows_dir {
-        for r in 0..rows {
-            let mut prev = 0.0;
+        // Eight rows side by side: each row's recurrence is one chain of dependent divisions,
+        // and independent chains overlap.
+        const BLOCK: usize = 8;
+        for first in (0..rows).step_by(BLOCK) {
+            let block = first..(first + BLOCK).min(rows);
+            let mut prev = [0.0f32; BLOCK];
             for c in 0..cols {
-                let k = p + r * cols + c;
-                prev = step(k, st.e[k - 1], prev, st.e[k]);
+                for (pv, r) in prev.iter_mut().zip(block.clone()) {
+                    let k = p + r * cols + c;
+                    *pv = step(k, st.e[k - 1], *pv, st.e[k]);
+                }
             }
         }
     } else {
