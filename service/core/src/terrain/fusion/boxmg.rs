@@ -1366,11 +1366,33 @@ impl Multigrid {
         }
     }
 
-    /// `z = M⁻¹ r`: one cycle from zero.
-    fn precondition(&mut self, r: &[f64], z: &mut [f64]) {
-        self.load_rhs(r);
+    /// `z = M⁻¹ r` for the `r` in the finest level's `b` (see [`Multigrid::load_rhs`]): one
+    /// cycle from zero; `z` is then [`Multigrid::preconditioned`].
+    fn precondition(&mut self) {
         self.cycle(0, true);
-        self.store_x(z);
+    }
+
+    /// The last [`Multigrid::precondition`]'s `z` (f32, the finest level's cells).
+    fn preconditioned(&self) -> &[f32] {
+        match self.levels.first() {
+            Some(l) => {
+                let p = pad(l.st.cols);
+                &l.x[p..p + l.len()]
+            }
+            None => &[],
+        }
+    }
+
+    /// The finest level's right-hand side (f32, its cells), to be written before
+    /// [`Multigrid::precondition`].
+    fn rhs_mut(&mut self) -> &mut [f32] {
+        match self.levels.first_mut() {
+            Some(l) => {
+                let (p, n) = (pad(l.st.cols), l.len());
+                &mut l.b[p..p + n]
+            }
+            None => &mut [],
+        }
     }
 
     /// Full multigrid for `b`, into `x`.
@@ -1457,6 +1479,58 @@ impl Multigrid {
     }
 }
 
+/// Partial sums of the vector loops below: eight, so that they vectorise.
+const LANES: usize = 8;
+
+/// `Σ a_i b_i` for an f32 `b`, in f64.
+fn dot_f32(a: &[f64], b: &[f32]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * f64::from(*y))
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..LANES {
+            acc[k] += x[k] * f64::from(y[k]);
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// `r -= alpha ap`, `rhs = r` (as f32), and returns `Σ r_i²`.
+fn step_residual(r: &mut [f64], ap: &[f64], alpha: f64, rhs: &mut [f32]) -> f64 {
+    let n = r.len().min(ap.len()).min(rhs.len());
+    let (r, ap, rhs) = (&mut r[..n], &ap[..n], &mut rhs[..n]);
+    let mut acc = [0.0f64; LANES];
+    let mut cr = r.chunks_exact_mut(LANES);
+    let mut ca = ap.chunks_exact(LANES);
+    let mut cb = rhs.chunks_exact_mut(LANES);
+    for ((r, ap), b) in (&mut cr).zip(&mut ca).zip(&mut cb) {
+        for k in 0..LANES {
+            r[k] -= alpha * ap[k];
+            b[k] = r[k] as f32;
+            acc[k] += r[k] * r[k];
+        }
+    }
+    let mut tail = 0.0;
+    for ((r, ap), b) in cr
+        .into_remainder()
+        .iter_mut()
+        .zip(ca.remainder())
+        .zip(cb.into_remainder())
+    {
+        *r -= alpha * ap;
+        *b = *r as f32;
+        tail += *r * *r;
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
 /// Solves `system` to `‖b − A y‖ ≤ tolerance ‖b‖` (at most `max_iterations` CG steps), from
 /// `initial` (a previous map: a warm start) or, without one, from full multigrid.
 pub fn solve(
@@ -1525,11 +1599,11 @@ pub fn solve_with(
     let mut rnorm = dot(&r, &r).sqrt();
     let mut iterations = 0;
     if rnorm > goal {
-        let mut z = vec![0.0; n];
         let mut ap = vec![0.0; n];
-        mg.precondition(&r, &mut z);
-        let mut p = z.clone();
-        let mut rz = dot(&r, &z);
+        mg.load_rhs(&r);
+        mg.precondition();
+        let mut p: Vec<f64> = mg.preconditioned().iter().map(|&v| f64::from(v)).collect();
+        let mut rz = dot_f32(&r, mg.preconditioned());
         while iterations < max_iterations {
             iterations += 1;
             system.apply(&p, &mut ap);
@@ -1541,19 +1615,18 @@ pub fn solve_with(
             for (x, p) in x.iter_mut().zip(&p) {
                 *x += alpha * p;
             }
-            for (r, ap) in r.iter_mut().zip(&ap) {
-                *r -= alpha * ap;
-            }
-            rnorm = dot(&r, &r).sqrt();
+            // r -= α A p, its norm, and r loaded as the cycle's right-hand side, in one pass.
+            rnorm = step_residual(&mut r, &ap, alpha, mg.rhs_mut()).sqrt();
             if rnorm <= goal {
                 break;
             }
-            mg.precondition(&r, &mut z);
-            let rz_next = dot(&r, &z);
+            mg.precondition();
+            let z = mg.preconditioned();
+            let rz_next = dot_f32(&r, z);
             let beta = rz_next / rz;
             rz = rz_next;
-            for (p, z) in p.iter_mut().zip(&z) {
-                *p = z + beta * *p;
+            for (p, z) in p.iter_mut().zip(z) {
+                *p = f64::from(*z) + beta * *p;
             }
         }
         // The true residual, not the recurrence's.
