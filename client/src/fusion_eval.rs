@@ -486,6 +486,21 @@ fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
     (out, t0.elapsed().as_secs_f64() * 1e3)
 }
 
+/// Runs of each exact solve in `pinpoint bench fusion`; the fastest is reported (the first
+/// also pays for the heap's first growth, which a running service has behind it).
+const SOLVE_RUNS: usize = 3;
+
+/// [`timed`] `runs` times (at least once): the last answer and the least time.
+fn timed_min<T>(runs: usize, mut f: impl FnMut() -> T) -> (T, f64) {
+    let (mut out, mut best) = timed(&mut f);
+    for _ in 1..runs {
+        let (o, ms) = timed(&mut f);
+        out = o;
+        best = best.min(ms);
+    }
+    (out, best)
+}
+
 /// Writes `system` and our `solution` into `dir` in the format that
 /// scripts/compare_fusion_scipy.py reads: `meta.json` and raw little-endian f64 arrays.
 pub fn write_system(system: &MrfSystem, solution: &[f64], dir: &Path) -> Result<(), EvalError> {
@@ -572,8 +587,9 @@ pub fn bench_fusion(seed: u64, python: Option<&Path>) -> Result<serde_json::Valu
     let readings = sample_readings(&case512, 0.01, 0.0, seed)?;
     let system = MrfSystem::paper(512, 512, &readings, Some(&case512.image), &params)?;
 
-    let (cold, cold_ms) =
-        timed(|| boxmg::solve(&system, None, EXACT_TOLERANCE, EXACT_MAX_ITERATIONS));
+    let (cold, cold_ms) = timed_min(SOLVE_RUNS, || {
+        boxmg::solve(&system, None, EXACT_TOLERANCE, EXACT_MAX_ITERATIONS)
+    });
     let cold = cold?;
     // The algebraic multigrid on the same system, for the record.
     let (amg, amg_ms) =
@@ -582,7 +598,7 @@ pub fn bench_fusion(seed: u64, python: Option<&Path>) -> Result<serde_json::Valu
     // A small update: 1 % more readings, warm-started from the previous map.
     let more = sample_readings(&case512, 0.0101, 0.0, seed)?;
     let system2 = MrfSystem::paper(512, 512, &more, Some(&case512.image), &params)?;
-    let (warm, warm_ms) = timed(|| {
+    let (warm, warm_ms) = timed_min(SOLVE_RUNS, || {
         boxmg::solve(
             &system2,
             Some(&cold.elevation_m),
@@ -606,8 +622,9 @@ pub fn bench_fusion(seed: u64, python: Option<&Path>) -> Result<serde_json::Valu
     let case1024 = simulated_case(seed, 1024, 0.5)?;
     let readings1024 = sample_readings(&case1024, 0.01, 0.0, seed)?;
     let system1024 = MrfSystem::paper(1024, 1024, &readings1024, Some(&case1024.image), &params)?;
-    let (cold1024, cold1024_ms) =
-        timed(|| boxmg::solve(&system1024, None, EXACT_TOLERANCE, EXACT_MAX_ITERATIONS));
+    let (cold1024, cold1024_ms) = timed_min(SOLVE_RUNS, || {
+        boxmg::solve(&system1024, None, EXACT_TOLERANCE, EXACT_MAX_ITERATIONS)
+    });
     let cold1024 = cold1024?;
 
     let (scipy, scipy_ratio) = match scipy_peer(&system, &cold.elevation_m, python) {

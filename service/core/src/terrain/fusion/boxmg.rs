@@ -61,11 +61,31 @@
 //! collapsed centre, so that constants are reproduced) 20 / 290. None beats the default by more than the noise. Reusing the previous
 //! system's hierarchy for the warm solve is much worse (56 iterations at 512², 122 at
 //! 1024²): a new reading changes its cell's equation by more than all its couplings.
-//! Time per iteration is about 11 ms at 512² (the cycle about 8.5: line sweeps, rows two at a
-//! time, 0.8 ms per colour pair on the finest level, columns 0.65, restriction 0.75,
-//! interpolation 0.55; the 9-point coarse levels about 3.5), the set-up 42 ms (the finest
-//! Galerkin product about 20 of it). Both are far from the 40 ms cold and 10 ms
-//! warm.
+//! Time per iteration was about 11 ms at 512² and the set-up 42 ms on 2026-12-13.
+//!
+//! **2026-12-14, after the kernels were rewritten** (same world, same iterations, minimum of 3
+//! runs, `pinpoint bench fusion`): cold 512² 132 ms (setup 10.5 ms, the FMG start about 10, 14
+//! iterations of about 6.5 ms, the V-cycle about 6 of it), warm 59 ms (6 iterations), cold
+//! 1024² 626 ms (11 iterations). Criterion's world: `boxmg_cold` 50.5 ms, `boxmg_warm_after_10_readings`
+//! 35 ms, `boxmg_setup` 10.5 ms (were 116, 90 and 45 in the morning's run). What changed:
+//!
+//! - the set-up reads the stencil a cell's nine entries at a time ([`Rows9`]), and the Galerkin
+//!   product is `A P` then `Pᵀ` fine cell by fine cell, compiled per parity class of the cell
+//!   (`galerkin_cell`): 45 → 13 ms; the row factors eight rows side by side: → 10.5 ms;
+//! - the line solves take their right-hand sides a row at a time over one-row slices (they
+//!   vectorise), the column elimination computes every column and keeps the colour's;
+//! - restriction gathers per coarse cell and prolongation goes by rows where both dimensions
+//!   halve (the parent tables stay for the rest);
+//! - `A x` gathers row by row, the dot products run in eight lanes, and CG takes the cycle's
+//!   f32 answer as it is.
+//!
+//! Tried and not kept: the V-cycle compiled for AVX2+FMA or AVX-512 through
+//! [`crate::simd::widest`] (iterative, everything inlined: 53 → 57-58 ms); four rows a
+//! group in the row solves (71 → 75 ms); and, again, 2 sweeps (9 iterations, 131 ms), 2 fine
+//! sweeps (12, 148 ms), 2 coarse sweeps (12, 126 ms) and W-cycles (12, 141 ms) against the
+//! default's 14 and 119 ms in one run. What stands between this and the 40 ms cold and
+//! 10 ms warm is the convergence: the FMG start and one cycle leave a relative residual of
+//! 3e-3, and each CG iteration then gains only a factor 0.54.
 //!
 //! # Layout
 //!
