@@ -69,7 +69,7 @@
 //! 1024² 626 ms (11 iterations). Criterion's world: `boxmg_cold` 50.5 ms, `boxmg_warm_after_10_readings`
 //! 35 ms, `boxmg_setup` 10.5 ms (were 116, 90 and 45 in the morning's run). What changed:
 //!
-//! - the set-up reads the stencil a cell's nine entries at a time ([`Rows9`]), and the Galerkin
+//! - the set-up reads the stencil a cell's nine entries at a time (`Rows9`), and the Galerkin
 //!   product is `A P` then `Pᵀ` fine cell by fine cell, compiled per parity class of the cell
 //!   (`galerkin_cell`): 45 → 13 ms; the row factors eight rows side by side: → 10.5 ms;
 //! - the line solves take their right-hand sides a row at a time over one-row slices (they
