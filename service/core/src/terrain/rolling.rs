@@ -972,9 +972,18 @@ impl FusionInputs {
         if readings.is_empty() {
             return Err(RollingError::NoReadings);
         }
-        let mut initial = fusion::init::paper_init(g.rows, g.cols, &readings)?;
-        let mut warm = false;
-        if !self.cold {
+        // The previous map where it has a value, the paper's initialisation elsewhere (made
+        // only when some cell needs it).
+        let previous_everywhere = !self.cold
+            && self.previous_m.len() == g.rows * g.cols
+            && self.previous_m.iter().all(|p| p.is_finite());
+        let mut initial = if previous_everywhere {
+            self.previous_m.clone()
+        } else {
+            fusion::init::paper_init(g.rows, g.cols, &readings)?
+        };
+        let mut warm = previous_everywhere;
+        if !self.cold && !previous_everywhere {
             for (x, &p) in initial.iter_mut().zip(&self.previous_m) {
                 if p.is_finite() {
                     *x = p;

@@ -50,22 +50,26 @@ pub fn paper_init(rows: usize, cols: usize, readings: &[Reading]) -> Result<Vec<
             }
         }
     }
-    for c in 0..cols {
-        let mut last: Option<(usize, f64)> = None;
-        for r in 0..rows {
+    // The columns, row by row (every column's nearest reading so far carried along), so
+    // that memory is read in order.
+    let mut last: Vec<Option<(usize, f64)>> = vec![None; cols];
+    for r in 0..rows {
+        for (c, l) in last.iter_mut().enumerate() {
             let i = r * cols + c;
             if let Some(v) = value[i] {
-                last = Some((r, v));
-            } else if let Some((lr, v)) = last {
+                *l = Some((r, v));
+            } else if let Some((lr, v)) = *l {
                 add(i, v, r - lr);
             }
         }
-        let mut last: Option<(usize, f64)> = None;
-        for r in (0..rows).rev() {
+    }
+    let mut last: Vec<Option<(usize, f64)>> = vec![None; cols];
+    for r in (0..rows).rev() {
+        for (c, l) in last.iter_mut().enumerate() {
             let i = r * cols + c;
             if let Some(v) = value[i] {
-                last = Some((r, v));
-            } else if let Some((lr, v)) = last {
+                *l = Some((r, v));
+            } else if let Some((lr, v)) = *l {
                 add(i, v, lr - r);
             }
         }
@@ -73,6 +77,9 @@ pub fn paper_init(rows: usize, cols: usize, readings: &[Reading]) -> Result<Vec<
     let mut out: Vec<Option<f64>> = (0..n)
         .map(|i| value[i].or_else(|| (den[i] > 0.0).then(|| num[i] / den[i])))
         .collect();
+    if out.iter().all(Option::is_some) {
+        return Ok(out.into_iter().map(|v| v.unwrap_or(0.0)).collect());
+    }
     // Cells no direction reaches: the nearest filled cell, breadth first.
     let mut queue: VecDeque<usize> = (0..n).filter(|&i| out[i].is_some()).collect();
     while let Some(i) = queue.pop_front() {

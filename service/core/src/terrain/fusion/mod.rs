@@ -202,12 +202,15 @@ fn accumulate(
 /// of the image, floored at 1e-6 so that a mostly black image still gives finite `q` (0 for a
 /// black pixel). Non-finite pixels count as black.
 pub fn shading_coefficients(image: &[f32]) -> Vec<f64> {
-    let mut sorted: Vec<f32> = image.iter().copied().filter(|v| v.is_finite()).collect();
-    sorted.sort_by(f32::total_cmp);
-    let p = sorted
-        .get(((sorted.len() as f64) * 0.05) as usize)
-        .map_or(0.0, |v| f64::from(*v))
-        .max(1e-6);
+    let mut finite: Vec<f32> = image.iter().copied().filter(|v| v.is_finite()).collect();
+    let at = ((finite.len() as f64) * 0.05) as usize;
+    // The value a full sort would put at `at` (a selection: O(n)).
+    let p = if at < finite.len() {
+        f64::from(*finite.select_nth_unstable_by(at, f32::total_cmp).1)
+    } else {
+        0.0
+    }
+    .max(1e-6);
     image
         .iter()
         .map(|&x| {
