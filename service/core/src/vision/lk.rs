@@ -46,7 +46,8 @@
 //! ahead (its rows are a stride apart, which no hardware prefetcher follows). Windows are
 //! sampled row by row into buffers padded to a multiple of 8 columns whose padding carries no
 //! gradient, every sum is kept in 8 lanes, and on a CPU with AVX2 the kernel compiled for it
-//! runs (checked at run time). `threads` shares the points among threads.
+//! runs (checked at run time). `threads` shares the points among threads (the calling thread
+//! takes the first share).
 
 // Indices below run over the pyramid's levels (`levels` is at most their number) and the
 // points' own vector; the window kernels are in `kernel`.
@@ -94,7 +95,8 @@ pub struct LkParams {
     pub min_eigenvalue: f32,
     /// Forward-backward check: lose tracks that come back farther than this, pixels.
     pub forward_backward_px: Option<f32>,
-    /// Threads the points are shared among (1: the calling thread alone).
+    /// Threads the points are shared among (1: the calling thread alone); with 2 or more,
+    /// [`pyramid_for`] also builds a large frame's level 1 beside its level 0.
     pub threads: usize,
     /// Weight of the window's pixels: a Gaussian about its centre with this sigma, as a
     /// fraction of the window's side (0.4: 8.4 px for 21 px), or 0 for equal weights (the seed
