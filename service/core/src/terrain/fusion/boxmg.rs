@@ -123,6 +123,8 @@ pub struct Options {
     pub w_cycle: bool,
     /// Start a cold solve from full multigrid (else from zero).
     pub full_multigrid: bool,
+    /// Solve the finest level's islands whole in each cycle (see `Islands`).
+    pub islands: bool,
 }
 
 impl Default for Options {
@@ -133,6 +135,7 @@ impl Default for Options {
             alternating: true,
             w_cycle: false,
             full_multigrid: true,
+            islands: true,
         }
     }
 }
@@ -1290,6 +1293,9 @@ pub struct Multigrid {
     transfers: Vec<Transfer>,
     coarsest: Option<Vec<f64>>,
     coarse_rhs: Vec<f64>,
+    /// The finest level's islands, solved whole after its pre-smoothing and before its
+    /// post-smoothing.
+    islands: Islands,
     options: Options,
 }
 
@@ -1355,6 +1361,11 @@ impl Multigrid {
             transfers,
             coarsest,
             coarse_rhs: vec![0.0; last_len],
+            islands: if options.islands {
+                Islands::find(system)
+            } else {
+                Islands::default()
+            },
             options: Options {
                 sweeps: options.sweeps.max(1),
                 fine_sweeps: options.fine_sweeps.max(1),
@@ -1480,6 +1491,9 @@ impl Multigrid {
             for _ in 0..sweeps {
                 level.smooth(true, opts.alternating);
             }
+            if l == 0 {
+                self.islands.solve(level, true);
+            }
             level.residual();
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
             let f = &fine[l];
@@ -1493,8 +1507,165 @@ impl Multigrid {
         let f = &mut fine[l];
         let cols = f.st.cols;
         self.transfers[l].prolong(&coarse[0].x, &mut f.x, cols, true);
+        if l == 0 {
+            self.islands.solve(f, false);
+        }
         for _ in 0..sweeps {
             f.smooth(false, opts.alternating);
+        }
+    }
+}
+
+/// Cells of the finest level coupled this much more strongly to each other than to the rest
+/// form an island (see [`Islands`]).
+const ISLAND_CONTRAST: f64 = 10.0;
+/// The largest island solved whole.
+const ISLAND_MAX_CELLS: usize = 48;
+
+/// Small groups of cells strongly coupled to each other and weakly to everything else, with
+/// their blocks of `A` factored: on the texture's saturated patches (edge weights 0.2 inside,
+/// 2e-4 to the outside), a handful of cells with no reading hangs on edges a thousand times
+/// weaker than its own. Their common level is a mode of almost zero energy that line
+/// relaxation barely moves (a 2 x 2 patch spans two lines) and that is too small for the
+/// coarse grids to represent: measured on the simulated 512² world, 0.1 % of the cells held
+/// 84 % of the error after 6 CG iterations, all on such patches. Solving each island exactly,
+/// as one block of a block Gauss-Seidel step, removes those modes. In the cycle it runs after
+/// the finest level's pre-smoothing and (in reverse order) before its post-smoothing, so the
+/// cycle stays symmetric.
+///
+/// An island is a connected component of the edges whose weight is at least 1 /
+/// [`ISLAND_CONTRAST`] of the stronger of its two cells' strongest edges, of 2 to
+/// [`ISLAND_MAX_CELLS`] cells, whose every edge to the outside is that weak.
+#[derive(Debug, Clone, Default)]
+struct Islands {
+    /// Every island's cells (padded indices of the finest level), one island after another.
+    cells: Vec<usize>,
+    /// Island `i` is `cells[start[i]..start[i + 1]]`.
+    start: Vec<usize>,
+    /// Island `i`'s Cholesky factor (`n x n`, f64) starts at `factor_at[i]`.
+    factors: Vec<f64>,
+    factor_at: Vec<usize>,
+    /// The couplings of cell `cells[c]` to cells outside its island (padded index, entry of
+    /// `A`): `outside[outside_at[c]..outside_at[c + 1]]`.
+    outside: Vec<(usize, f32)>,
+    outside_at: Vec<usize>,
+    /// Scratch for one island's right-hand side.
+    rhs: Vec<f64>,
+}
+
+impl Islands {
+    fn find(system: &MrfSystem) -> Islands {
+        let (rows, cols) = (system.rows, system.cols);
+        let n = rows * cols;
+        let p = pad(cols);
+        let (we, ws) = (&system.weight_east, &system.weight_south);
+        // The edges of cell i: (neighbour, weight).
+        let edges = |i: usize| {
+            let (r, c) = (i / cols, i % cols);
+            [
+                (c + 1 < cols).then(|| (i + 1, we[i])),
+                (c > 0).then(|| (i - 1, we[i.wrapping_sub(1)])),
+                (r + 1 < rows).then(|| (i + cols, ws[i])),
+                (r > 0).then(|| (i - cols, ws[i.wrapping_sub(cols)])),
+            ]
+            .into_iter()
+            .flatten()
+        };
+        let strongest: Vec<f64> = (0..n)
+            .map(|i| edges(i).map(|(_, w)| w).fold(0.0, f64::max))
+            .collect();
+        let strong = |i: usize, j: usize, w: f64| {
+            w > 0.0 && w * ISLAND_CONTRAST >= strongest[i].max(strongest[j])
+        };
+        let mut islands = Islands {
+            start: vec![0],
+            outside_at: vec![0],
+            rhs: vec![0.0; ISLAND_MAX_CELLS],
+            ..Islands::default()
+        };
+        let mut seen = vec![false; n];
+        let mut component = Vec::new();
+        let diag = system.diagonal();
+        for first in 0..n {
+            if seen[first] {
+                continue;
+            }
+            // The component of `first` over strong edges, given up once it is too large.
+            component.clear();
+            component.push(first);
+            seen[first] = true;
+            let mut next = 0;
+            while next < component.len() {
+                let i = component[next];
+                next += 1;
+                for (j, w) in edges(i) {
+                    if !seen[j] && strong(i, j, w) {
+                        seen[j] = true;
+                        component.push(j);
+                    }
+                }
+            }
+            let m = component.len();
+            if !(2..=ISLAND_MAX_CELLS).contains(&m) {
+                continue;
+            }
+            let local = |j: usize| component.iter().position(|&c| c == j);
+            let mut a = vec![0.0; m * m];
+            let mut outside = Vec::new();
+            let mut outside_at = Vec::with_capacity(m);
+            for (li, &i) in component.iter().enumerate() {
+                a[li * m + li] = diag[i];
+                for (j, w) in edges(i) {
+                    match local(j) {
+                        Some(lj) => a[li * m + lj] = -w,
+                        None => outside.push((p + j, -w as f32)),
+                    }
+                }
+                outside_at.push(outside.len());
+            }
+            let Some(factor) = super::dense::cholesky(a, m) else {
+                continue;
+            };
+            islands.cells.extend(component.iter().map(|&i| p + i));
+            islands.start.push(islands.cells.len());
+            islands.factor_at.push(islands.factors.len());
+            islands.factors.extend_from_slice(&factor);
+            let base = islands.outside.len();
+            islands.outside.extend_from_slice(&outside);
+            islands
+                .outside_at
+                .extend(outside_at.iter().map(|&e| base + e));
+        }
+        islands
+    }
+
+    fn count(&self) -> usize {
+        self.factor_at.len()
+    }
+
+    /// One block Gauss-Seidel step over the islands of the finest `level`: each island's
+    /// cells solved together, the rest held; in order or in reverse.
+    fn solve(&mut self, level: &mut Level, forward: bool) {
+        let (b, x) = (&level.b, &mut level.x);
+        let count = self.count();
+        for step in 0..count {
+            let i = if forward { step } else { count - 1 - step };
+            let (c0, c1) = (self.start[i], self.start[i + 1]);
+            let m = c1 - c0;
+            let rhs = &mut self.rhs[..m];
+            for (r, c) in rhs.iter_mut().zip(c0..c1) {
+                let k = self.cells[c];
+                let mut v = f64::from(b[k]);
+                for &(j, a) in &self.outside[self.outside_at[c]..self.outside_at[c + 1]] {
+                    v -= f64::from(a) * f64::from(x[j]);
+                }
+                *r = v;
+            }
+            let at = self.factor_at[i];
+            super::dense::cholesky_solve(&self.factors[at..at + m * m], m, rhs);
+            for (&k, &v) in self.cells[c0..c1].iter().zip(rhs.iter()) {
+                x[k] = v as f32;
+            }
         }
     }
 }
@@ -1827,6 +1998,52 @@ mod tests {
             let diff = max_diff(&amg.elevation_m, &s.elevation_m);
             assert!(diff < 1e-3, "{rows} x {cols}: {diff} m");
         }
+    }
+
+    #[test]
+    fn a_patch_of_saturated_pixels_is_an_island_and_solved_whole() {
+        let (rows, cols) = (24, 26);
+        // Sparse readings (one in 49 cells), none on the patch.
+        let readings: Vec<super::super::Reading> = sample(rows, cols, 7, |r, c| 0.3 * r - 0.2 * c)
+            .into_iter()
+            .filter(|r| !(9..=12).contains(&r.row))
+            .collect();
+        let mut img = vec![0.3f32; rows * cols];
+        let patch = [(10, 10), (10, 11), (11, 10), (11, 11), (11, 12)];
+        for &(r, c) in &patch {
+            img[r * cols + c] = 1.0;
+        }
+        let system = MrfSystem::paper(rows, cols, &readings, Some(&img), &PaperParams::default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let islands = Islands::find(&system);
+        assert_eq!(islands.count(), 1);
+        let mut cells = islands.cells.clone();
+        cells.sort_unstable();
+        let expected: Vec<usize> = patch
+            .iter()
+            .map(|&(r, c)| pad(cols) + r * cols + c)
+            .collect();
+        assert_eq!(cells, expected);
+        // Its couplings to the outside: the 10 edges from the patch to the grey around it.
+        assert_eq!(islands.outside.len(), 10);
+        // The same answer with and without, in no more iterations with.
+        let solve = |islands| {
+            let options = Options {
+                islands,
+                ..Options::default()
+            };
+            let mut mg = Multigrid::with_options(&system, options);
+            solve_with(&mut mg, &system, None, 1e-9, 200).unwrap_or_else(|e| panic!("{e}"))
+        };
+        let (with, without) = (solve(true), solve(false));
+        assert!(with.converged && without.converged);
+        assert!(
+            with.iterations <= without.iterations,
+            "{} > {}",
+            with.iterations,
+            without.iterations
+        );
+        assert!(max_diff(&with.elevation_m, &without.elevation_m) < 1e-4);
     }
 
     #[test]
