@@ -83,9 +83,21 @@
 //! [`crate::simd::widest`] (iterative, everything inlined: 53 → 57-58 ms); four rows a
 //! group in the row solves (71 → 75 ms); and, again, 2 sweeps (9 iterations, 131 ms), 2 fine
 //! sweeps (12, 148 ms), 2 coarse sweeps (12, 126 ms) and W-cycles (12, 141 ms) against the
-//! default's 14 and 119 ms in one run. What stands between this and the 40 ms cold and
-//! 10 ms warm is the convergence: the FMG start and one cycle leave a relative residual of
-//! 3e-3, and each CG iteration then gains only a factor 0.54.
+//! default's 14 and 119 ms in one run. What stood between this and the 40 ms cold and
+//! 10 ms warm was the convergence: the FMG start and one cycle left a relative residual of
+//! 3e-3, and each CG iteration then gained only a factor 0.54.
+//!
+//! **Islands.** The slow modes were local: after 6 CG iterations from a perturbed answer, 0.1 %
+//! of the cells held 84 % of the error, all on small patches of saturated pixels (edges 0.2
+//! inside, 2e-4 to the outside, no reading). Solving those patches whole in each cycle
+//! (`Islands`: 3 218 of them, 20 640 cells on this world) takes the iterations from 14 to 9
+//! (cold 132 → 101 ms; 1024² 11 → 10 iterations, 626 → 477 ms; warm 6 → 5 iterations, 59 →
+//! 61 ms, its set-up 2.4 ms longer for the search); criterion's `boxmg_cold` 50.5 → 46.6 ms.
+//! After 6 iterations the error is then 7.7 times smaller, but still 85 % of it on 1 % of the
+//! cells: the patches' weaker satellites (cells hanging on them by 1e-3 edges), which the
+//! strength test leaves out. Joining every cell's strongest edge as well made the components
+//! too large to solve (14 iterations); contrasts of 5, 7, 20 and 50 and limits of 24 and 128
+//! cells gave 9-12 iterations, none faster than 10 and 48.
 //!
 //! # Layout
 //!
