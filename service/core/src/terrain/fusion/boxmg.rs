@@ -90,14 +90,16 @@
 //! **Islands.** The slow modes were local: after 6 CG iterations from a perturbed answer, 0.1 %
 //! of the cells held 84 % of the error, all on small patches of saturated pixels (edges 0.2
 //! inside, 2e-4 to the outside, no reading). Solving those patches whole in each cycle
-//! (`Islands`: 3 218 of them, 20 640 cells on this world) takes the iterations from 14 to 9
-//! (cold 132 → 101 ms; 1024² 11 → 10 iterations, 626 → 477 ms; warm 6 → 5 iterations, 59 →
-//! 61 ms, its set-up 2.4 ms longer for the search); criterion's `boxmg_cold` 50.5 → 46.6 ms.
-//! After 6 iterations the error is then 7.7 times smaller, but still 85 % of it on 1 % of the
-//! cells: the patches' weaker satellites (cells hanging on them by 1e-3 edges), which the
-//! strength test leaves out. Joining every cell's strongest edge as well made the components
-//! too large to solve (14 iterations); contrasts of 5, 7, 20 and 50 and limits of 24 and 128
-//! cells gave 9-12 iterations, none faster than 10 and 48.
+//! (`Islands`) takes the iterations from 14 to 9. With the patches alone (strong edges only)
+//! the error after 6 iterations was 7.7 times smaller but still 85 % on 1 % of the cells, the
+//! patches' satellites (cells hanging on them by a 1e-3 edge, their strongest); taking in
+//! every cell whose strongest edge leads into the island as well gives the same 9 iterations,
+//! cheaper ones (`pinpoint bench fusion`, one run each, same conditions: cold 512² 101 → 85 ms,
+//! warm 61 → 52 ms (5 iterations), 1024² 477 → 405 ms (10)). Criterion's `boxmg_cold` 47 ms,
+//! `boxmg_warm_after_10_readings` 34 ms, `boxmg_setup` 13 ms (the search adds 2.4 ms). Tried:
+//! joining both ends' strongest edges (components too large to solve: 14 iterations);
+//! contrasts of 5, 7, 20 and 50 and limits of 24 and 128 cells (9-12 iterations, none faster
+//! than 10 and 48).
 //!
 //! # Layout
 //!
@@ -1545,9 +1547,10 @@ const ISLAND_MAX_CELLS: usize = 48;
 /// the finest level's pre-smoothing and (in reverse order) before its post-smoothing, so the
 /// cycle stays symmetric.
 ///
-/// An island is a connected component of the edges whose weight is at least 1 /
-/// [`ISLAND_CONTRAST`] of the stronger of its two cells' strongest edges, of 2 to
-/// [`ISLAND_MAX_CELLS`] cells, whose every edge to the outside is that weak.
+/// An island is a connected component, of 2 to [`ISLAND_MAX_CELLS`] cells, of the edges whose
+/// weight is at least 1 / [`ISLAND_CONTRAST`] of the stronger of its two cells' strongest
+/// edges, together with the edges that are the strongest of the cell they lead to (so that a
+/// satellite hanging on the island by its strongest edge is solved with it).
 #[derive(Debug, Clone, Default)]
 struct Islands {
     /// Every island's cells (padded indices of the finest level), one island after another.
@@ -1611,7 +1614,7 @@ impl Islands {
                 let i = component[next];
                 next += 1;
                 for (j, w) in edges(i) {
-                    if !seen[j] && strong(i, j, w) {
+                    if !seen[j] && (strong(i, j, w) || w >= strongest[j]) {
                         seen[j] = true;
                         component.push(j);
                     }
