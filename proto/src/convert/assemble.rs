@@ -7,7 +7,9 @@
 use nalgebra::Point3;
 
 use super::FrameError;
-use super::check::{finite, in_range, pose, positive, shape_len, unit_quat, unit3, vec3};
+use super::check::{
+    finite, in_range, named_on_error, pose, positive, shape_len, unit_quat, unit3, vec3,
+};
 use pinpoint_core::frame::{
     AltimeterRange, CameraImage, CameraIntrinsics, DopplerBeam, DopplerEpoch, ImuSample, LidarData,
     LidarScan, MAX_DOPPLER_BEAMS, NavFix, Payload, Pixels, RayModel, StarTrackerFix, SunSighting,
@@ -134,10 +136,10 @@ pub fn lidar_points(extrinsics: PoseValues, xyz_m: &[f32]) -> Result<Payload, Fr
     let mut points = Vec::with_capacity(n);
     for (i, p) in xyz_m.chunks_exact(3).enumerate() {
         if let [x, y, z] = *p {
-            vec3(
-                &format!("lidar.points.xyz_m[point {i}]"),
-                [f64::from(x), f64::from(y), f64::from(z)],
-                MAX_LIDAR_RANGE_M,
+            let xyz_m = [f64::from(x), f64::from(y), f64::from(z)];
+            named_on_error(
+                || format!("lidar.points.xyz_m[point {i}]"),
+                |field| vec3(field, xyz_m, MAX_LIDAR_RANGE_M),
             )?;
             points.push(Point3::new(x, y, z));
         }
@@ -201,11 +203,9 @@ pub fn lidar_range_image(
         }
     };
     for (i, &r) in ranges_m.iter().enumerate() {
-        in_range(
-            &format!("lidar.range_image.ranges_m[{i}]"),
-            f64::from(r),
-            0.0,
-            MAX_LIDAR_RANGE_M,
+        named_on_error(
+            || format!("lidar.range_image.ranges_m[{i}]"),
+            |field| in_range(field, f64::from(r), 0.0, MAX_LIDAR_RANGE_M),
         )?;
     }
     Ok(Payload::Lidar(LidarScan {

@@ -20,6 +20,31 @@ pub fn finite(field: &str, value: f64) -> Result<f64, FrameError> {
     }
 }
 
+/// Runs `check` (a pure check that names the field it is given in its error) and builds the
+/// field's name with `field` only when the check fails: a frame's hot loops (a LIDAR frame's
+/// points, a range image's ranges) would otherwise format a name per value they accept.
+pub fn named_on_error<T>(
+    field: impl FnOnce() -> String,
+    check: impl Fn(&str) -> Result<T, FrameError>,
+) -> Result<T, FrameError> {
+    check("").or_else(|_| check(&field()))
+}
+
+/// Each of `names` paired with its value must be finite; the error names `field.name`.
+fn all_finite<const N: usize>(
+    field: &str,
+    names: [&str; N],
+    values: [f64; N],
+) -> Result<(), FrameError> {
+    match names.iter().zip(values).find(|(_, v)| !v.is_finite()) {
+        Some((name, value)) => Err(FrameError::NotFinite {
+            field: format!("{field}.{name}"),
+            value,
+        }),
+        None => Ok(()),
+    }
+}
+
 /// A finite value in [min, max].
 pub fn in_range(field: &str, value: f64, min: f64, max: f64) -> Result<f64, FrameError> {
     finite(field, value)?;
@@ -48,9 +73,7 @@ pub fn positive(field: &str, value: f64, max: f64) -> Result<f64, FrameError> {
 
 /// A finite 3-vector whose norm is at most `max_norm`.
 pub fn vec3(field: &str, v: [f64; 3], max_norm: f64) -> Result<Vector3<f64>, FrameError> {
-    for (axis, value) in ["x", "y", "z"].iter().zip(v) {
-        finite(&format!("{field}.{axis}"), value)?;
-    }
+    all_finite(field, ["x", "y", "z"], v)?;
     let v = Vector3::from(v);
     if v.norm() > max_norm {
         return Err(FrameError::OutOfRange {
@@ -77,9 +100,7 @@ pub fn unit3(field: &str, v: [f64; 3]) -> Result<UnitVector3<f64>, FrameError> {
 
 /// A unit quaternion given scalar first (w, x, y, z).
 pub fn unit_quat(field: &str, q: [f64; 4]) -> Result<UnitQuaternion<f64>, FrameError> {
-    for (name, value) in ["w", "x", "y", "z"].iter().zip(q) {
-        finite(&format!("{field}.{name}"), value)?;
-    }
+    all_finite(field, ["w", "x", "y", "z"], q)?;
     let [w, x, y, z] = q;
     let q = Quaternion::new(w, x, y, z);
     let norm = q.norm();
@@ -149,6 +170,26 @@ mod tests {
         assert!(
             matches!(e, Err(FrameError::NotFinite { ref field, .. }) if field == "imu.angular_rate_rad_s.y")
         );
+    }
+
+    #[test]
+    fn a_name_built_only_on_error_still_names_the_field() {
+        let built = std::cell::Cell::new(0);
+        let name = || {
+            built.set(built.get() + 1);
+            "lidar.points.xyz_m[point 7]".to_owned()
+        };
+        assert!(named_on_error(name, |f| vec3(f, [1.0, 2.0, 3.0], 10.0)).is_ok());
+        assert_eq!(built.get(), 0, "a value that passes builds no name");
+        let e = named_on_error(name, |f| vec3(f, [1.0, f64::INFINITY, 3.0], 10.0));
+        assert!(
+            matches!(e, Err(FrameError::NotFinite { ref field, .. }) if field == "lidar.points.xyz_m[point 7].y")
+        );
+        let e = named_on_error(name, |f| vec3(f, [10.0, 10.0, 0.0], 10.0));
+        assert!(
+            matches!(e, Err(FrameError::OutOfRange { ref field, .. }) if field == "lidar.points.xyz_m[point 7]")
+        );
+        assert_eq!(built.get(), 2);
     }
 
     proptest! {

@@ -326,7 +326,7 @@ impl Pipeline {
         let handle = std::thread::Builder::new()
             .name("pipeline".into())
             .spawn(move || {
-                crate::threads::set_own_nice(crate::threads::CRITICAL_NICE);
+                crate::threads::set_own_critical();
                 let mut state_out = shm
                     .state
                     .then(|| ShmStatePublisher::new(&shm.prefix))

@@ -72,6 +72,13 @@ pub struct DemStats {
     pub regional_fusions_completed: u64,
     pub regional_fusions_failed: u64,
     pub last_regional_solve_s: Option<f64>,
+    /// The newest fusion's parts of frame → site on the terrain thread, s: the age of its
+    /// newest data when it was dispatched, the inputs' preparation (the window's export, and
+    /// the regional map's on its turns), and taking the outcome in (the map's acceptance and
+    /// its DEM) before the sites are published.
+    pub last_dispatch_data_age_s: Option<f64>,
+    pub last_prepare_s: Option<f64>,
+    pub last_accept_s: Option<f64>,
     /// Frames the terrain thread's full inbox could not take (wall fusion clock only).
     pub terrain_frames_dropped: u64,
 }

@@ -26,6 +26,9 @@ use crate::config::{Config, ConfigError, FusionClock};
 use crate::fusion::{FusionJob, FusionOutcome, FusionWorker, HazardJob};
 use crate::snapshot::{DemStats, HazardSnapshot};
 
+/// The longest a due fusion waits for a fresh LIDAR or camera frame, in fusion periods.
+const FUSION_HOLD_PERIODS: f64 = 0.25;
+
 /// What the terrain stage contributes to a snapshot.
 #[derive(Debug, Clone)]
 pub struct TerrainView {
@@ -56,6 +59,8 @@ pub struct TerrainStage {
     mission_period_ns: Option<u64>,
     mission_slot: Option<u64>,
     fusion_period: Duration,
+    /// How long a due fusion may wait for fresh data (see [`Self::dispatch_fusion`]).
+    fusion_hold: Duration,
     worker: Option<FusionWorker>,
     in_flight: bool,
     last_dispatch: Option<Instant>,
@@ -104,6 +109,7 @@ impl TerrainStage {
             in_flight_data_accepted_at: None,
             dem_dirty: false,
             fusion_period: Duration::from_secs_f64(config.dem.fusion_period_s),
+            fusion_hold: Duration::from_secs_f64(config.dem.fusion_period_s * FUSION_HOLD_PERIODS),
             mission_period_ns: (config.dem.fusion_clock == FusionClock::Mission)
                 .then(|| ((config.dem.fusion_period_s * 1e9) as u64).max(1)),
             mission_slot: None,
@@ -281,18 +287,30 @@ impl TerrainStage {
             self.finish(outcome);
             changed = true;
         }
-        let due = self
-            .last_dispatch
-            .is_none_or(|t| now.duration_since(t) >= self.fusion_period);
-        if !(self.dem_dirty && due) {
+        let due_at = self.last_dispatch.map(|t| t + self.fusion_period);
+        if !(self.dem_dirty && due_at.is_none_or(|d| now >= d)) {
             return changed;
         }
+        // Phase lock: a slot's fusion waits (at most `fusion_hold`) for the first LIDAR or
+        // camera frame after the slot opens, so that it fuses data fresh rather than up to a
+        // frame period old, which would add to frame -> site. The slots keep their cadence.
+        if let Some(d) = due_at
+            && self.newest_data_accepted_at.is_some_and(|t| t < d)
+            && now < d + self.fusion_hold
+        {
+            return changed;
+        }
+        // The slot's own time, unless the stage fell a whole period behind.
+        let slot = due_at
+            .filter(|d| now.duration_since(*d) < self.fusion_period)
+            .unwrap_or(now);
         if self.in_flight {
             // This slot is skipped; the next one takes the newest data.
             self.dem_stats.fusions_skipped += 1;
-            self.last_dispatch = Some(now);
+            self.last_dispatch = Some(slot);
             return changed;
         }
+        let prepare_start = Instant::now();
         let inputs = match self.dem.fusion_inputs() {
             Ok(inputs) => inputs,
             Err(RollingError::NoReadings) => {
@@ -311,7 +329,7 @@ impl TerrainStage {
                 Ok(w) => self.worker = Some(w),
                 Err(e) => {
                     self.fail(format!("cannot start the fusion thread: {e}"));
-                    self.last_dispatch = Some(now);
+                    self.last_dispatch = Some(slot);
                     return true;
                 }
             }
@@ -333,17 +351,23 @@ impl TerrainStage {
             window: inputs,
             regional,
         };
+        let prepare_s = prepare_start.elapsed().as_secs_f64();
         if self.worker.as_ref().is_some_and(|w| w.submit(job)) {
+            let s = &mut self.dem_stats;
+            s.last_prepare_s = Some(prepare_s);
+            s.last_dispatch_data_age_s = self
+                .newest_data_accepted_at
+                .map(|t| prepare_start.saturating_duration_since(t).as_secs_f64());
             self.dispatches += 1;
             self.in_flight_data_accepted_at = self.newest_data_accepted_at;
             self.in_flight = true;
             self.dem_dirty = false;
-            self.last_dispatch = Some(now);
+            self.last_dispatch = Some(slot);
         } else {
             // The thread has gone (a panic in the solver): start a new one next time.
             self.worker = None;
             self.fail("the fusion thread stopped; restarting it".into());
-            self.last_dispatch = Some(now);
+            self.last_dispatch = Some(slot);
             changed = true;
         }
         changed
@@ -355,6 +379,7 @@ impl TerrainStage {
     }
 
     fn finish(&mut self, outcome: FusionOutcome) {
+        let accept_start = Instant::now();
         self.telemetry.record(Stage::Fusion, outcome.solve_time);
         if let Some(r) = &outcome.regional {
             let s = &mut self.dem_stats;
@@ -408,8 +433,18 @@ impl TerrainStage {
             match h.result {
                 Ok(assessment) => {
                     s.hazards_completed += 1;
+                    s.last_accept_s = Some(accept_start.elapsed().as_secs_f64());
                     if let Some(at) = self.in_flight_data_accepted_at.take() {
-                        self.telemetry.frame_to_site(at.elapsed());
+                        let frame_to_site = at.elapsed();
+                        self.telemetry.frame_to_site(frame_to_site);
+                        tracing::debug!(
+                            frame_to_site_ms = frame_to_site.as_secs_f64() * 1e3,
+                            data_age_ms = s.last_dispatch_data_age_s.unwrap_or(f64::NAN) * 1e3,
+                            prepare_ms = s.last_prepare_s.unwrap_or(f64::NAN) * 1e3,
+                            solve_ms = solve_s * 1e3,
+                            hazard_ms = secs * 1e3,
+                            "sites ready"
+                        );
                     }
                     self.hazard = Ok(Arc::new(HazardSnapshot {
                         assessment,

@@ -1,7 +1,8 @@
 //! Thread priorities. The fusion worker, the terrain thread and the optical-flow worker do heavy background work (an
 //! MRF solve is a few hundred milliseconds of one core); on a small flight computer they must
 //! not delay ingest and the state estimator, which answer in microseconds. Each lowers its own
-//! priority (a higher nice value, which needs no privilege) when it starts.
+//! priority (a higher nice value, which needs no privilege) when it starts, and the two
+//! latency-critical threads raise theirs ([`set_own_critical`]).
 
 /// Nice value of the fusion worker ("dem-fusion").
 pub const FUSION_NICE: i32 = 10;
@@ -11,17 +12,62 @@ pub const TERRAIN_NICE: i32 = 5;
 /// reaches the filter a few milliseconds later either way).
 pub const FLOW_NICE: i32 = 5;
 
-/// Nice value the latency-critical threads ask for: the pipeline thread (the state estimator)
-/// and the iceoryx2 ingest thread. Raising a priority needs CAP_SYS_NICE (or root); without it
-/// they stay at the default, which is logged once per thread. A flight build would run these
-/// two SCHED_FIFO; a nice value is what works unprivileged-or-not on any Linux.
+/// Nice value of the latency-critical threads (the pipeline thread, i.e. the state estimator,
+/// and the iceoryx2 ingest thread) where real-time scheduling is refused; see
+/// [`set_own_critical`].
 pub const CRITICAL_NICE: i32 = -10;
 
+/// How a latency-critical thread ended up scheduled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Critical {
+    /// SCHED_FIFO at its lowest priority: it preempts every normal thread at once on wake-up.
+    Fifo,
+    /// A normal thread at [`CRITICAL_NICE`] (SCHED_FIFO was refused).
+    Nice,
+    /// A normal thread at the default priority (both were refused).
+    Default,
+}
+
+/// Makes the calling thread latency-critical: SCHED_FIFO at the lowest real-time priority
+/// where allowed (root or CAP_SYS_NICE, as on a flight computer), else nice [`CRITICAL_NICE`],
+/// else the default (logged). Only for threads that block between short pieces of work: a
+/// SCHED_FIFO thread that spun would starve the normal ones (the kernel's real-time throttling
+/// still leaves them 5 %). Measured with `pinpointd --demo` on 2 shared cores, iceoryx2
+/// publish -> accepted p99 went from <= 2 ms at nice -10 to <= 500 us with SCHED_FIFO: a nice
+/// value only weighs the share of the CPU, it does not make a waking thread run first.
+pub fn set_own_critical() -> Critical {
+    use thread_priority::unix::{
+        RealtimeThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+        thread_native_id,
+    };
+    let fifo = set_thread_priority_and_policy(
+        thread_native_id(),
+        thread_priority::ThreadPriority::Min,
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    );
+    match fifo {
+        Ok(()) => Critical::Fifo,
+        Err(e) => {
+            let name = std::thread::current().name().unwrap_or("?").to_owned();
+            tracing::info!(
+                thread = name,
+                "SCHED_FIFO refused ({e:?}); trying nice {CRITICAL_NICE}"
+            );
+            if set_own_nice(CRITICAL_NICE) {
+                Critical::Nice
+            } else {
+                Critical::Default
+            }
+        }
+    }
+}
+
 /// Sets the calling thread's nice value to `nice` (Linux: per thread). A failure is logged and
-/// otherwise ignored: the thread runs at the default priority.
-pub fn set_own_nice(nice: i32) {
+/// otherwise ignored: the thread runs at the default priority. Returns whether it was set.
+pub fn set_own_nice(nice: i32) -> bool {
     let tid = rustix::thread::gettid();
-    if let Err(e) = rustix::process::setpriority_process(Some(tid), nice) {
+    let set = rustix::process::setpriority_process(Some(tid), nice);
+    if let Err(e) = &set {
         let name = std::thread::current().name().unwrap_or("?").to_owned();
         if nice < 0 {
             tracing::info!(
@@ -35,6 +81,7 @@ pub fn set_own_nice(nice: i32) {
             );
         }
     }
+    set.is_ok()
 }
 
 #[cfg(test)]
@@ -53,5 +100,32 @@ mod tests {
         assert_eq!(inside, FUSION_NICE.max(before));
         let after = rustix::process::getpriority_process(Some(rustix::thread::gettid())).unwrap();
         assert_eq!(after, before);
+    }
+
+    #[test]
+    fn a_critical_thread_says_how_it_is_scheduled() {
+        use thread_priority::unix::{
+            RealtimeThreadSchedulePolicy, ThreadSchedulePolicy, thread_schedule_policy,
+        };
+        let (how, policy, nice) = std::thread::spawn(|| {
+            let how = set_own_critical();
+            let policy = thread_schedule_policy().unwrap();
+            let nice =
+                rustix::process::getpriority_process(Some(rustix::thread::gettid())).unwrap();
+            (how, policy, nice)
+        })
+        .join()
+        .unwrap();
+        let fifo = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
+        match how {
+            Critical::Fifo => assert_eq!(policy, fifo),
+            Critical::Nice => {
+                assert_ne!(policy, fifo);
+                assert_eq!(nice, CRITICAL_NICE);
+            }
+            Critical::Default => assert_ne!(policy, fifo),
+        }
+        // The test thread itself is untouched.
+        assert_ne!(thread_schedule_policy().unwrap(), fifo);
     }
 }

@@ -761,6 +761,15 @@ impl RollingDem {
         let Ok(window) = self.geometry() else {
             return 0;
         };
+        match self.accept_aligned(fused, &window) {
+            Some(stored) => stored,
+            None => self.accept_by_coordinates(fused, &window),
+        }
+    }
+
+    /// [`RollingDem::accept`] cell by cell, through map coordinates.
+    fn accept_by_coordinates(&mut self, fused: &FusedDem, window: &GridGeometry) -> usize {
+        let g = fused.geometry;
         let mut stored = 0;
         for row in 0..g.rows {
             for col in 0..g.cols {
@@ -778,6 +787,49 @@ impl RollingDem {
             }
         }
         stored
+    }
+
+    /// [`RollingDem::accept`] when the fused grid is the window's shifted by whole cells (always
+    /// so for a map this window exported, however far it moved since): row by row, with no
+    /// coordinate arithmetic per cell. None when it is not aligned.
+    // Indices: a fused row is `g.cols` long (checked), a window row's slots are `base..base +
+    // cols` with `c` wrapped below `cols`.
+    #[allow(clippy::indexing_slicing)]
+    fn accept_aligned(&mut self, fused: &FusedDem, window: &GridGeometry) -> Option<usize> {
+        let g = &fused.geometry;
+        let whole = |d_m: f64| {
+            let cells = d_m / self.cell_size_m;
+            ((cells - cells.round()).abs() < 1e-6).then(|| cells.round() as i64)
+        };
+        // Fused (row, col) lies at window (row + dr, col + dc).
+        let dr = whole(window.origin_north_m - g.origin_north_m)?;
+        let dc = whole(g.origin_east_m - window.origin_east_m)?;
+        if fused.elevation_m.len() != g.rows * g.cols {
+            return None;
+        }
+        let (rows, cols) = (self.config.rows as i64, self.config.cols as i64);
+        // The fused columns that land inside the window.
+        let c0 = (-dc).clamp(0, g.cols as i64) as usize;
+        let c1 = (cols - dc).clamp(0, g.cols as i64) as usize;
+        let mut stored = 0;
+        for row in 0..g.rows {
+            let wr = row as i64 + dr;
+            if !(0..rows).contains(&wr) {
+                continue;
+            }
+            let base = (self.first_row + wr).rem_euclid(rows) as usize * self.config.cols;
+            let src = &fused.elevation_m[row * g.cols..(row + 1) * g.cols];
+            let mut c = (self.first_col + c0 as i64 + dc).rem_euclid(cols) as usize;
+            for &v in &src[c0..c1.max(c0)] {
+                self.cells.fused_m[base + c] = f64::from(v);
+                c += 1;
+                if c == self.config.cols {
+                    c = 0;
+                }
+            }
+            stored += c1.saturating_sub(c0);
+        }
+        Some(stored)
     }
 
     /// Fuses the window now, warm-started from the previous fused map, and keeps the result as
@@ -1156,6 +1208,42 @@ mod tests {
         let (r, c) = w.geometry.cell_of(e, n)?;
         let i = w.geometry.index(r, c);
         (w.count[i] > 0).then_some(w.mean_m[i])
+    }
+
+    #[test]
+    fn a_fused_map_is_accepted_row_by_row_as_it_would_be_cell_by_cell() {
+        let mut d = dem(config(16, 1.0));
+        let points = sample(&d, 3, |e, n| 0.2 * e - 0.1 * n + 5.0);
+        d.add_points(1, &points);
+        let fused = d.fusion_inputs().and_then(|i| i.solve());
+        let mut fused = fused.unwrap_or_else(|e| panic!("{e}"));
+        // Distinct values per cell, so a misplaced one shows.
+        for (i, v) in fused.elevation_m.iter_mut().enumerate() {
+            *v = i as f32;
+        }
+        // Move by a whole window's fraction both ways (the circular buffer wraps), and far
+        // enough that part of the fused map leaves the window.
+        for (east_m, north_m) in [(0.0, 0.0), (5.2, -3.4), (-9.7, 6.1), (30.0, 30.0)] {
+            d.follow(east_m, north_m, None)
+                .unwrap_or_else(|e| panic!("{e}"));
+            let window = d.geometry().unwrap_or_else(|e| panic!("{e}"));
+            let mut slow = d.clone();
+            let mut fast = d.clone();
+            let by_cells = slow.accept_by_coordinates(&fused, &window);
+            let by_rows = fast.accept_aligned(&fused, &window);
+            assert_eq!(by_rows, Some(by_cells), "at ({east_m}, {north_m})");
+            let same = |a: &[f64], b: &[f64]| {
+                a.iter()
+                    .zip(b)
+                    .all(|(x, y)| x == y || (x.is_nan() && y.is_nan()))
+            };
+            assert!(same(&slow.cells.fused_m, &fast.cells.fused_m));
+        }
+        // A grid off by half a cell is not aligned, and takes the coordinate path.
+        let mut shifted = fused.clone();
+        shifted.geometry.origin_east_m += 0.5;
+        let window = d.geometry().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(d.accept_aligned(&shifted, &window), None);
     }
 
     #[test]

@@ -616,6 +616,27 @@ pub fn render(stats: &v1::Stats, snapshot: &Snapshot) -> String {
             snapshot.dem_stats.last_hazard_s.unwrap_or(f64::NAN),
         ),
         (
+            "pinpoint_dem_fusion_data_age_at_dispatch_seconds",
+            "gauge",
+            "Age of the newest data in the newest fusion when it was dispatched (part of frame to site; NaN before the first).",
+            snapshot
+                .dem_stats
+                .last_dispatch_data_age_s
+                .unwrap_or(f64::NAN),
+        ),
+        (
+            "pinpoint_dem_fusion_prepare_last_seconds",
+            "gauge",
+            "Terrain-thread time to prepare the newest fusion's inputs (part of frame to site; NaN before the first).",
+            snapshot.dem_stats.last_prepare_s.unwrap_or(f64::NAN),
+        ),
+        (
+            "pinpoint_dem_fusion_accept_last_seconds",
+            "gauge",
+            "Terrain-thread time to take the newest fusion's outcome in before its sites are published (part of frame to site; NaN before the first).",
+            snapshot.dem_stats.last_accept_s.unwrap_or(f64::NAN),
+        ),
+        (
             "pinpoint_hazard_max_seconds",
             "gauge",
             "Wall time of the longest hazard assessment so far.",

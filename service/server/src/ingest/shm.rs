@@ -205,7 +205,7 @@ impl ShmIngest {
         let handle = std::thread::Builder::new()
             .name("shm-ingest".into())
             .spawn(move || {
-                crate::threads::set_own_nice(crate::threads::CRITICAL_NICE);
+                crate::threads::set_own_critical();
                 let setup = (|| {
                     let node = shm::node()?;
                     let subscribers = Subscribers::open(&node, &prefix)?;
