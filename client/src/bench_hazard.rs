@@ -4,6 +4,8 @@
 //!
 //! - `hazard_1024_ms`: every hazard layer ([`pinpoint_core::hazard::compute`]) of a 1024²
 //!   DEM at 0.25 m (the rolling DEM's finest cell), default lander, one sun;
+//!   `hazard_1024_2_threads_ms` the same on two threads (the fit and the verdict in bands of
+//!   rows, as `pinpointd` runs it);
 //! - `sites_top5_ms`: the top 5 sites on those layers, egress not checked;
 //! - `egress_2048_ms`: a 500 m egress from the centre of a 2048² DEM at 0.5 m, 16 headings,
 //!   exact A*; `egress_check_2048_ms` the same with the site selector's weighted A* (the same
@@ -54,6 +56,11 @@ pub fn run(seed: u64, runs: usize) -> Result<serde_json::Value, String> {
         layers = pinpoint_core::hazard::compute(&input, &lander).ok();
     });
     let layers = layers.ok_or("hazard layers failed on the benchmark DEM")?;
+    // Beside the one-thread figure: what the service's assessment takes with its two threads
+    // (pinpointd's `HAZARD_THREADS`), on the same DEM.
+    let hazard_1024_2_threads_ms = median_ms(runs, || {
+        let _ = pinpoint_core::hazard::layers::compute_threads(&input, &lander, 2);
+    });
     let request = SiteRequest {
         top_k: 5,
         suns: vec![sun],
@@ -120,6 +127,7 @@ pub fn run(seed: u64, runs: usize) -> Result<serde_json::Value, String> {
         "hazard_grid": {"rows": grid.rows, "cols": grid.cols, "cell_size_m": grid.cell_size_m},
         "lander": lander,
         "hazard_1024_ms": hazard_1024_ms,
+        "hazard_1024_2_threads_ms": hazard_1024_2_threads_ms,
         "safe_fraction": c.safe as f64 / c.cells.max(1) as f64,
         "hazard_stages_ms": {
             "slope": slope_1024_ms,

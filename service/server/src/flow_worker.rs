@@ -52,7 +52,7 @@ impl FlowWorker {
         let handle = std::thread::Builder::new()
             .name("optical-flow".into())
             .spawn(move || {
-                crate::threads::set_own_nice(crate::threads::FLOW_NICE);
+                crate::threads::set_own_background(crate::threads::Background::Flow);
                 let mut stage = FlowStage::new(config);
                 while let Ok(job) = job_rx.recv() {
                     let start = Instant::now();

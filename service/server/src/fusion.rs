@@ -26,6 +26,11 @@ use pinpoint_core::planning::RoverModel;
 use pinpoint_core::terrain::rolling::{FusedDem, FusionInputs, RollingError};
 
 /// What the hazard assessment after each fusion uses.
+/// Threads the assessment after each fusion uses for its footprint fit and verdict (bands of
+/// rows). It is on the frame -> site path, and the other core is mostly idle while it runs
+/// (the estimator and ingest take a few percent of one); the layers are the same bit for bit.
+pub const HAZARD_THREADS: usize = 2;
+
 #[derive(Debug, Clone)]
 pub struct HazardJob {
     pub lander: LanderModel,
@@ -51,6 +56,7 @@ impl HazardJob {
         let request = SiteRequest {
             top_k: self.top_k,
             suns: suns.clone(),
+            threads: HAZARD_THREADS,
             ..SiteRequest::default()
         };
         let egress_map = regional
@@ -129,7 +135,7 @@ impl FusionWorker {
         let handle = std::thread::Builder::new()
             .name("dem-fusion".into())
             .spawn(move || {
-                crate::threads::set_own_nice(crate::threads::FUSION_NICE);
+                crate::threads::set_own_background(crate::threads::Background::Fusion);
                 // The newest regional map, kept for the egress of later fusions, and the
                 // outcome of a regional solve not yet handed back.
                 let mut regional_map: Option<FusedDem> = None;

@@ -319,7 +319,7 @@ impl Pipeline {
             std::thread::Builder::new()
                 .name("terrain".into())
                 .spawn(move || {
-                    crate::threads::set_own_nice(crate::threads::TERRAIN_NICE);
+                    crate::threads::set_own_background(crate::threads::Background::Terrain);
                     run_terrain(terrain, terrain_rx, &shared)
                 })?
         };

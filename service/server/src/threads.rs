@@ -4,13 +4,67 @@
 //! priority (a higher nice value, which needs no privilege) when it starts, and the two
 //! latency-critical threads raise theirs ([`set_own_critical`]).
 
-/// Nice value of the fusion worker ("dem-fusion").
+/// Nice value of the fusion worker ("dem-fusion") where the critical threads cannot run
+/// real-time.
 pub const FUSION_NICE: i32 = 10;
-/// Nice value of the terrain thread ("terrain": LIDAR and camera onto the maps).
+/// Nice value of the terrain thread ("terrain": LIDAR and camera onto the maps) where the
+/// critical threads cannot run real-time.
 pub const TERRAIN_NICE: i32 = 5;
 /// Nice value of the optical-flow worker ("optical-flow": 5-25 ms a camera frame; its velocity
 /// reaches the filter a few milliseconds later either way).
 pub const FLOW_NICE: i32 = 5;
+
+/// The background stages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Background {
+    Fusion,
+    Terrain,
+    Flow,
+}
+
+impl Background {
+    /// The stage's nice value. Where the critical threads run real-time (`realtime`), nothing
+    /// of normal priority can delay them, so the two stages on the frame -> site path (the
+    /// terrain thread's preparation and the fusion with its assessment) keep the default
+    /// priority: at nice 10 the fusion got a tenth of a core shared with the API's workers,
+    /// and frame -> site grew by half under the end-to-end bench's 1000 queries/s. Otherwise
+    /// they give way to the estimator, which then runs at nice [`CRITICAL_NICE`] or the
+    /// default.
+    pub fn nice(self, realtime: bool) -> i32 {
+        match (self, realtime) {
+            (Background::Fusion | Background::Terrain, true) => 0,
+            (Background::Fusion, false) => FUSION_NICE,
+            (Background::Terrain, false) => TERRAIN_NICE,
+            (Background::Flow, _) => FLOW_NICE,
+        }
+    }
+}
+
+/// Sets the calling thread's priority for `stage` (see [`Background::nice`]).
+pub fn set_own_background(stage: Background) {
+    set_own_nice(stage.nice(realtime_allowed()));
+}
+
+/// Whether this process may run threads SCHED_FIFO (probed once, on a short-lived thread).
+pub fn realtime_allowed() -> bool {
+    static ALLOWED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ALLOWED.get_or_init(|| {
+        std::thread::spawn(|| {
+            use thread_priority::unix::{
+                RealtimeThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+                thread_native_id,
+            };
+            set_thread_priority_and_policy(
+                thread_native_id(),
+                thread_priority::ThreadPriority::Min,
+                ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+            )
+            .is_ok()
+        })
+        .join()
+        .unwrap_or(false)
+    })
+}
 
 /// Nice value of the latency-critical threads (the pipeline thread, i.e. the state estimator,
 /// and the iceoryx2 ingest thread) where real-time scheduling is refused; see

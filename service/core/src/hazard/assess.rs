@@ -63,7 +63,7 @@ pub fn assess_with_egress_map(
     objective_m: Option<(f64, f64)>,
     egress_map: Option<EgressMap<'_>>,
 ) -> Result<Assessment, AssessError> {
-    let layers = layers::compute(input, lander)?;
+    let layers = layers::compute_threads(input, lander, request.threads)?;
     let (selection, egress_checks) = select_with_egress(
         &layers,
         lander,

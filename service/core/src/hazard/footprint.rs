@@ -323,96 +323,206 @@ pub fn fit(
     radius_m: f64,
     body_radius_m: f64,
 ) -> Result<FootprintFit, FootprintError> {
+    fit_threads(elevation_m, geometry, radius_m, body_radius_m, 1)
+}
+
+/// [`fit`] on up to `threads` threads, each a band of rows (the same numbers bit for bit: every
+/// centre's sums are taken in the same order whichever band it is in).
+pub fn fit_threads(
+    elevation_m: &[f32],
+    geometry: &GridGeometry,
+    radius_m: f64,
+    body_radius_m: f64,
+    threads: usize,
+) -> Result<FootprintFit, FootprintError> {
     check_len(elevation_m, geometry)?;
     let disc = disc_on(radius_m, geometry)?;
     if !(body_radius_m.is_finite() && body_radius_m >= 0.0 && body_radius_m <= radius_m) {
         return Err(FootprintError::Radius(body_radius_m));
     }
     let body = Disc::new(body_radius_m / geometry.cell_size_m);
-    Ok(crate::simd::widest(FitDiscs {
-        elevation_m,
-        geometry,
+    let (rows, cols) = (geometry.rows, geometry.cols);
+    let n = rows * cols;
+    // Heights relative to their mean, so that the moments stay small.
+    let (sum, known) = elevation_m
+        .iter()
+        .filter(|v| v.is_finite())
+        .fold((0.0f64, 0usize), |(s, k), &v| (s + f64::from(v), k + 1));
+    let offset_m = if known > 0 { sum / known as f64 } else { 0.0 };
+    let centred: Vec<f32> = elevation_m
+        .iter()
+        .map(|&v| (f64::from(v) - offset_m) as f32)
+        .collect();
+    let body_reach = body.reach() as isize;
+    let setup = FitSetup {
+        centred: &centred,
+        cols,
+        cell_m: geometry.cell_size_m,
+        offset_m,
         disc: &disc,
-        body: &body,
-    }))
+        body_half: disc
+            .chords()
+            .iter()
+            .map(|&(dy, _)| {
+                (dy.abs() <= body_reach)
+                    .then(|| body.chords().get((dy + body_reach) as usize).map(|c| c.1))
+                    .flatten()
+            })
+            .collect(),
+        count: disc.count() as f64,
+        sxx: disc.sum_dx2(),
+        sqq: disc.sum_q2(),
+        mean_r2: disc.mean_r2(),
+    };
+    let nan = f32::NAN;
+    let mut out = FootprintFit {
+        plane_m: vec![nan; n],
+        gradient_east: vec![nan; n],
+        gradient_north: vec![nan; n],
+        tilt_deg: vec![nan; n],
+        rms_m: vec![nan; n],
+        max_abs_residual_m: vec![nan; n],
+        body_max_residual_m: vec![nan; n],
+        curvature_per_m: vec![nan; n],
+    };
+    let reach = disc.reach();
+    // The centres whose disc lies inside the grid (disc_on checked that some do).
+    let bands = row_bands(reach..rows - reach, threads);
+    let views = out.row_views(cols, &bands);
+    let setup = &setup;
+    std::thread::scope(|scope| {
+        let mut bands = bands.into_iter().zip(views);
+        let here = bands.next();
+        for (rows, out) in bands {
+            scope.spawn(move || crate::simd::widest(FitBand { setup, rows, out }));
+        }
+        if let Some((rows, out)) = here {
+            crate::simd::widest(FitBand { setup, rows, out });
+        }
+    });
+    Ok(out)
 }
 
-/// [`fit`] on checked input (the disc fits the grid, the body disc within it).
-struct FitDiscs<'a> {
-    elevation_m: &'a [f32],
-    geometry: &'a GridGeometry,
-    disc: &'a Disc,
-    body: &'a Disc,
+/// `rows` cut into at most `threads` contiguous bands of nearly equal height (none empty).
+pub(crate) fn row_bands(
+    rows: std::ops::Range<usize>,
+    threads: usize,
+) -> Vec<std::ops::Range<usize>> {
+    let (start, len) = (rows.start, rows.len());
+    let k = threads.clamp(1, len.max(1));
+    (0..k)
+        .map(|i| start + len * i / k..start + len * (i + 1) / k)
+        .filter(|r| !r.is_empty())
+        .collect()
 }
 
-impl crate::simd::Kernel for FitDiscs<'_> {
-    type Output = FootprintFit;
+/// Splits `values` (rows of `cols`) into the rows of each of `bands` (ascending, disjoint).
+pub(crate) fn split_rows<'a, T>(
+    mut values: &'a mut [T],
+    cols: usize,
+    bands: &[std::ops::Range<usize>],
+) -> Vec<&'a mut [T]> {
+    let mut taken = 0;
+    let mut out = Vec::with_capacity(bands.len());
+    for band in bands {
+        let skip = std::mem::take(&mut values);
+        let (_, rest) =
+            skip.split_at_mut((band.start * cols).saturating_sub(taken).min(skip.len()));
+        let (mine, rest) = rest.split_at_mut((band.len() * cols).min(rest.len()));
+        out.push(mine);
+        values = rest;
+        taken = band.end * cols;
+    }
+    out
+}
+
+/// The rows of a band of a [`FootprintFit`]: each layer's slice from the band's first cell.
+struct FitRows<'a> {
+    /// Grid index of the slices' element 0.
+    first: usize,
+    plane_m: &'a mut [f32],
+    gradient_east: &'a mut [f32],
+    gradient_north: &'a mut [f32],
+    tilt_deg: &'a mut [f32],
+    rms_m: &'a mut [f32],
+    max_abs_residual_m: &'a mut [f32],
+    body_max_residual_m: &'a mut [f32],
+    curvature_per_m: &'a mut [f32],
+}
+
+impl FootprintFit {
+    fn row_views(&mut self, cols: usize, bands: &[std::ops::Range<usize>]) -> Vec<FitRows<'_>> {
+        let mut plane = split_rows(&mut self.plane_m, cols, bands).into_iter();
+        let mut east = split_rows(&mut self.gradient_east, cols, bands).into_iter();
+        let mut north = split_rows(&mut self.gradient_north, cols, bands).into_iter();
+        let mut tilt = split_rows(&mut self.tilt_deg, cols, bands).into_iter();
+        let mut rms = split_rows(&mut self.rms_m, cols, bands).into_iter();
+        let mut max_abs = split_rows(&mut self.max_abs_residual_m, cols, bands).into_iter();
+        let mut body = split_rows(&mut self.body_max_residual_m, cols, bands).into_iter();
+        let mut curvature = split_rows(&mut self.curvature_per_m, cols, bands).into_iter();
+        let mut views = Vec::with_capacity(bands.len());
+        for band in bands {
+            let (Some(p), Some(e), Some(nn), Some(t), Some(r), Some(m), Some(b), Some(c)) = (
+                plane.next(),
+                east.next(),
+                north.next(),
+                tilt.next(),
+                rms.next(),
+                max_abs.next(),
+                body.next(),
+                curvature.next(),
+            ) else {
+                break;
+            };
+            views.push(FitRows {
+                first: band.start * cols,
+                plane_m: p,
+                gradient_east: e,
+                gradient_north: nn,
+                tilt_deg: t,
+                rms_m: r,
+                max_abs_residual_m: m,
+                body_max_residual_m: b,
+                curvature_per_m: c,
+            });
+        }
+        views
+    }
+}
+
+/// [`fit`] of the centres of a band of rows (the disc inside the grid for each of them).
+struct FitBand<'a> {
+    setup: &'a FitSetup<'a>,
+    rows: std::ops::Range<usize>,
+    out: FitRows<'a>,
+}
+
+impl crate::simd::Kernel for FitBand<'_> {
+    type Output = ();
 
     #[inline(always)]
-    fn run(self) -> FootprintFit {
-        let (disc, body) = (self.disc, self.body);
-        let (rows, cols) = (self.geometry.rows, self.geometry.cols);
-        let n = rows * cols;
-        // Heights relative to their mean, so that the moments stay small.
-        let (sum, known) = self
-            .elevation_m
-            .iter()
-            .filter(|v| v.is_finite())
-            .fold((0.0f64, 0usize), |(s, k), &v| (s + f64::from(v), k + 1));
-        let offset_m = if known > 0 { sum / known as f64 } else { 0.0 };
-        let centred: Vec<f32> = self
-            .elevation_m
-            .iter()
-            .map(|&v| (f64::from(v) - offset_m) as f32)
-            .collect();
-        let body_reach = body.reach() as isize;
-        let setup = FitSetup {
-            centred: &centred,
-            cols,
-            cell_m: self.geometry.cell_size_m,
-            offset_m,
-            disc,
-            body_half: disc
-                .chords()
-                .iter()
-                .map(|&(dy, _)| {
-                    (dy.abs() <= body_reach)
-                        .then(|| body.chords().get((dy + body_reach) as usize).map(|c| c.1))
-                        .flatten()
-                })
-                .collect(),
-            count: disc.count() as f64,
-            sxx: disc.sum_dx2(),
-            sqq: disc.sum_q2(),
-            mean_r2: disc.mean_r2(),
-        };
-        let nan = f32::NAN;
-        let mut out = FootprintFit {
-            plane_m: vec![nan; n],
-            gradient_east: vec![nan; n],
-            gradient_north: vec![nan; n],
-            tilt_deg: vec![nan; n],
-            rms_m: vec![nan; n],
-            max_abs_residual_m: vec![nan; n],
-            body_max_residual_m: vec![nan; n],
-            curvature_per_m: vec![nan; n],
-        };
-        let reach = disc.reach();
+    fn run(self) {
+        let FitBand {
+            setup,
+            rows,
+            mut out,
+        } = self;
+        let cols = setup.cols;
+        let reach = setup.disc.reach();
         let mut ring = PrefixRing::new(cols, 2 * reach + 1);
-        for r in 0..2 * reach {
-            ring.fill(&centred, cols, r);
+        for r in rows.start - reach..rows.start + reach {
+            ring.fill(setup.centred, cols, r);
         }
         let mut scratch = SpanScratch::new();
-        for row in reach..rows - reach {
-            ring.fill(&centred, cols, row + reach);
+        for row in rows {
+            ring.fill(setup.centred, cols, row + reach);
             let mut start = reach;
             while start < cols - reach {
                 let len = SPAN.min(cols - reach - start);
-                fit_span(&setup, &ring, (row, start, len), &mut scratch, &mut out);
+                fit_span(setup, &ring, (row, start, len), &mut scratch, &mut out);
                 start += len;
             }
         }
-        out
     }
 }
 
@@ -423,7 +533,7 @@ fn fit_span(
     ring: &PrefixRing,
     (row, col0, len): (usize, usize, usize),
     s: &mut SpanScratch,
-    out: &mut FootprintFit,
+    out: &mut FitRows<'_>,
 ) {
     let (s0, s1, s2) = (&mut s.s0[..len], &mut s.s1[..len], &mut s.s2[..len]);
     let (sy, syy, sq) = (&mut s.sy[..len], &mut s.syy[..len], &mut s.sq[..len]);
@@ -464,7 +574,7 @@ fn fit_span(
     // The fit per centre: see the module docs.
     let (count, sxx, cell) = (setup.count, setup.sxx, setup.cell_m);
     let (value, east, north) = (&mut s.value[..len], &mut s.east[..len], &mut s.north[..len]);
-    let at0 = row * setup.cols + col0;
+    let at0 = row * setup.cols + col0 - out.first;
     let mut any_known = false;
     for i in 0..len {
         let known = unknown[i] == 0;
@@ -913,6 +1023,40 @@ mod tests {
 
     /// Every centre of a rough grid with holes, wider than one span of the vectorised passes,
     /// against brute-force least squares and a direct scan of the body disc.
+    #[test]
+    fn bands_of_rows_on_threads_give_the_same_fit_bit_for_bit() {
+        let g = grid(41, SPAN + 37, 0.25);
+        let mut z: Vec<f32> = (0..g.len())
+            .map(|i| {
+                let (r, c) = ((i / g.cols) as f64, (i % g.cols) as f64);
+                (1700.0 + (0.9 * r).sin() * 0.3 + (0.41 * c).cos() * 0.5 + 0.01 * r * c) as f32
+            })
+            .collect();
+        z[20 * g.cols + 100] = f32::NAN;
+        let one = fit(&z, &g, 2.0, 1.2).unwrap();
+        for threads in [2, 3, 7, 100] {
+            let many = fit_threads(&z, &g, 2.0, 1.2, threads).unwrap();
+            let bits = |f: &FootprintFit| {
+                [
+                    &f.plane_m,
+                    &f.gradient_east,
+                    &f.gradient_north,
+                    &f.tilt_deg,
+                    &f.rms_m,
+                    &f.max_abs_residual_m,
+                    &f.body_max_residual_m,
+                    &f.curvature_per_m,
+                ]
+                .iter()
+                .flat_map(|l| l.iter().map(|v| v.to_bits()))
+                .collect::<Vec<_>>()
+            };
+            assert!(bits(&one) == bits(&many), "{threads} threads");
+        }
+        assert_eq!(row_bands(8..33, 3), vec![8..16, 16..24, 24..33]);
+        assert_eq!(row_bands(8..10, 5), vec![8..9, 9..10]);
+    }
+
     #[test]
     fn every_centre_matches_brute_force_across_spans_and_holes() {
         let g = grid(24, SPAN + 37, 0.25);

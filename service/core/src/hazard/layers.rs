@@ -92,6 +92,17 @@ pub struct CheckCounts {
 }
 
 impl CheckCounts {
+    /// Adds the counts of another part of the grid.
+    fn add(&mut self, other: &CheckCounts) {
+        self.cells += other.cells;
+        self.unknown += other.unknown;
+        self.too_steep += other.too_steep;
+        self.near_hazard += other.near_hazard;
+        self.no_clearance += other.no_clearance;
+        self.legs += other.legs;
+        self.safe += other.safe;
+    }
+
     /// Why no cell is safe, in words, the most common failure first.
     pub fn reasons(&self, lander: &LanderModel) -> Vec<String> {
         let mut out: Vec<(usize, String)> = vec![
@@ -506,6 +517,16 @@ fn footprint_sigma(sigma: &[f32], g: &GridGeometry, reach: usize) -> Vec<f32> {
 
 /// Computes every layer of `input` for `lander`.
 pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLayers, HazardError> {
+    compute_threads(input, lander, 1)
+}
+
+/// [`compute`] with the footprint fit and the verdict, most of the time, on up to `threads`
+/// threads (bands of rows). The layers are the same bit for bit.
+pub fn compute_threads(
+    input: &HazardInput<'_>,
+    lander: &LanderModel,
+    threads: usize,
+) -> Result<HazardLayers, HazardError> {
     lander.validate()?;
     let g = *input.geometry;
     let z = input.elevation_m;
@@ -529,7 +550,13 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
     let tan_tilt = lander.max_tilt_tan();
 
     let slope_deg = slope::horn_slope_deg(z, &g).map_err(|_| HazardError::TooSmall)?;
-    let fit = footprint::fit(z, &g, lander.footprint_radius_m, lander.body_radius_m)?;
+    let fit = footprint::fit_threads(
+        z,
+        &g,
+        lander.footprint_radius_m,
+        lander.body_radius_m,
+        threads,
+    )?;
     let pad_height_m = footprint::disc_max(z, &g, lander.pad_radius_m.max(cell * 0.5))?;
     let relief_m = footprint::relief(z, &g, lander.footprint_radius_m, &fit.plane_m)?;
     let (step_m, hazard) = steps_and_hazard(z, &g, tan_tilt, &relief_m, lander.max_step_m as f32);
@@ -546,16 +573,19 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
     }
     let illumination = mean_lit(&sun_lit);
     let stencil = legs::LegStencil::new(lander, cell);
-    let verdict = verdict(&VerdictInput {
-        lander,
-        g,
-        fit: &fit,
-        pad_height_m: &pad_height_m,
-        hazard_distance_m: &hazard_distance_m,
-        footprint_sigma_m: footprint_sigma_m.as_deref(),
-        stencil: &stencil,
-        sxx_m: (disc.sum_dx2() * cell * cell).max(f64::MIN_POSITIVE),
-    });
+    let verdict = verdict(
+        &VerdictInput {
+            lander,
+            g,
+            fit: &fit,
+            pad_height_m: &pad_height_m,
+            hazard_distance_m: &hazard_distance_m,
+            footprint_sigma_m: footprint_sigma_m.as_deref(),
+            stencil: &stencil,
+            sxx_m: (disc.sum_dx2() * cell * cell).max(f64::MIN_POSITIVE),
+        },
+        threads,
+    );
     Ok(HazardLayers {
         geometry: g,
         elevation_m: z.to_vec(),
@@ -644,8 +674,8 @@ impl Margins for Gaussian {
     }
 }
 
-/// The verdict, run with the widest vectors ([`crate::simd`]).
-struct VerdictKernel<'a>(&'a VerdictInput<'a>);
+/// The verdict of a band of rows, run with the widest vectors ([`crate::simd`]).
+struct VerdictKernel<'a>(&'a VerdictInput<'a>, std::ops::Range<usize>);
 
 impl crate::simd::Kernel for VerdictKernel<'_> {
     type Output = VerdictLayers;
@@ -653,16 +683,54 @@ impl crate::simd::Kernel for VerdictKernel<'_> {
     #[inline(always)]
     fn run(self) -> VerdictLayers {
         if self.0.footprint_sigma_m.is_some() {
-            verdict_rows::<Gaussian>(self.0)
+            verdict_rows::<Gaussian>(self.0, self.1)
         } else {
-            verdict_rows::<Indicator>(self.0)
+            verdict_rows::<Indicator>(self.0, self.1)
         }
     }
 }
 
-/// The per-cell checks (see the module docs), in the order of [`CheckCounts`].
-fn verdict(input: &VerdictInput<'_>) -> VerdictLayers {
-    crate::simd::widest(VerdictKernel(input))
+/// The per-cell checks (see the module docs), in the order of [`CheckCounts`], on up to
+/// `threads` threads (bands of rows; each cell's verdict is its own, so the layers are the
+/// same whatever the split).
+fn verdict(input: &VerdictInput<'_>, threads: usize) -> VerdictLayers {
+    let bands = footprint::row_bands(0..input.g.rows, threads);
+    if bands.len() <= 1 {
+        return crate::simd::widest(VerdictKernel(input, 0..input.g.rows));
+    }
+    let parts: Vec<VerdictLayers> = std::thread::scope(|scope| {
+        let mut bands = bands.into_iter();
+        let here = bands.next();
+        let others: Vec<_> = bands
+            .map(|rows| scope.spawn(move || crate::simd::widest(VerdictKernel(input, rows))))
+            .collect();
+        let mut parts: Vec<VerdictLayers> = here
+            .map(|rows| crate::simd::widest(VerdictKernel(input, rows)))
+            .into_iter()
+            .collect();
+        for other in others {
+            // A band's thread only panics where the one-thread verdict would have.
+            match other.join() {
+                Ok(part) => parts.push(part),
+                Err(panic) => std::panic::resume_unwind(panic),
+            }
+        }
+        parts
+    });
+    let mut parts = parts.into_iter();
+    let Some(mut out) = parts.next() else {
+        return crate::simd::widest(VerdictKernel(input, 0..input.g.rows));
+    };
+    for part in parts {
+        out.clearance_m.extend_from_slice(&part.clearance_m);
+        out.leg_tilt_deg.extend_from_slice(&part.leg_tilt_deg);
+        out.leg_strain.extend_from_slice(&part.leg_strain);
+        out.leg_yaw_deg.extend_from_slice(&part.leg_yaw_deg);
+        out.safe.extend_from_slice(&part.safe);
+        out.safety.extend_from_slice(&part.safety);
+        out.counts.add(&part.counts);
+    }
+    out
 }
 
 /// One grid row's verdict outputs and scratch.
@@ -689,11 +757,14 @@ struct RowBuffers {
 const ATAN_REL_MARGIN: f64 = 1e-12;
 
 #[inline(always)]
-fn verdict_rows<P: Margins>(input: &VerdictInput<'_>) -> VerdictLayers {
+fn verdict_rows<P: Margins>(
+    input: &VerdictInput<'_>,
+    band: std::ops::Range<usize>,
+) -> VerdictLayers {
     let lander = input.lander;
     let g = input.g;
     let (rows, cols) = (g.rows, g.cols);
-    let n = rows * cols;
+    let n = band.len() * cols;
     let fit = input.fit;
     let tan_tilt = lander.max_tilt_tan();
     // Legs within two cells of the centre are sampled bilinearly (the nearest cell would put
@@ -739,7 +810,7 @@ fn verdict_rows<P: Margins>(input: &VerdictInput<'_>) -> VerdictLayers {
         redo: vec![false; cols],
         code: vec![0; cols],
     };
-    for row in 0..rows {
+    for row in band {
         let span = row * cols..(row + 1) * cols;
         let plane_m = &fit.plane_m[span.clone()];
         let ge = &fit.gradient_east[span.clone()];
@@ -1671,7 +1742,7 @@ mod tests {
         }
         let mut rr = (vec![0.0; g.cols], vec![0.0; g.cols]);
         for _ in 0..3 {
-            let v = least_ms(5, || verdict(&vin));
+            let v = least_ms(5, || verdict(&vin, 1));
             let legs = least_ms(5, || crate::simd::widest(AllRows(&vin, &mut rr)));
             let tail = least_ms(5, || {
                 (
@@ -1821,6 +1892,8 @@ mod tests {
                     let want = reference::reference_compute(&input, lander).unwrap();
                     let got = compute(&input, lander).unwrap();
                     assert_same(&got, &want, &what);
+                    let threaded = compute_threads(&input, lander, 3).unwrap();
+                    assert_same(&threaded, &want, &format!("{what}, 3 threads"));
                     let past_first = want
                         .leg_yaw_deg
                         .iter()

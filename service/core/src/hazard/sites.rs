@@ -99,6 +99,9 @@ pub struct SiteRequest {
     /// How many of the DEM's sigmas a candidate's margins must keep (see the module docs);
     /// 0 with no sigma.
     pub sigma_margin: f64,
+    /// Threads the hazard layers may use ([`crate::hazard::layers::compute_threads`]; 1: the
+    /// calling thread only).
+    pub threads: usize,
 }
 
 impl Default for SiteRequest {
@@ -112,6 +115,7 @@ impl Default for SiteRequest {
             weights: SiteWeights::default(),
             suns: Vec::new(),
             sigma_margin: 3.0,
+            threads: 1,
         }
     }
 }

@@ -659,24 +659,28 @@ impl RollingDem {
             prior_m: Vec::with_capacity(n),
         };
         let c = &self.cells;
+        // Each window row is one storage row from the column offset on, wrapped: two runs.
+        let (r0, c0) = self.storage_offsets();
+        let (rows, cols) = (self.config.rows, self.config.cols);
         for row in 0..geometry.rows {
-            for col in 0..geometry.cols {
-                let i = self.slot(row, col);
-                let count = c.count.get(i).copied().unwrap_or(0);
-                out.count.push(count);
-                out.mean_m.push(if count > 0 {
-                    c.mean_m.get(i).map_or(f32::NAN, |&m| m as f32)
-                } else {
-                    f32::NAN
-                });
-                out.sigma_m.push(c.sigma(i));
-                out.image.push(c.image.get(i).copied().unwrap_or(0.0));
+            let base = (r0 + row) % rows * cols;
+            for run in [base + c0..base + cols, base..base + c0] {
+                let count = part(&c.count, &run);
+                out.count.extend_from_slice(count);
+                out.mean_m.extend(
+                    part(&c.mean_m, &run)
+                        .iter()
+                        .zip(count)
+                        .map(|(&m, &k)| if k > 0 { m as f32 } else { f32::NAN }),
+                );
+                out.sigma_m.extend(run.clone().map(|i| c.sigma(i)));
+                out.image.extend_from_slice(part(&c.image, &run));
                 out.image_valid
-                    .push(c.image_valid.get(i).copied().unwrap_or(false));
+                    .extend_from_slice(part(&c.image_valid, &run));
                 out.fused_m
-                    .push(c.fused_m.get(i).map_or(f32::NAN, |&v| v as f32));
+                    .extend(part(&c.fused_m, &run).iter().map(|&v| v as f32));
                 out.prior_m
-                    .push(c.prior_m.get(i).map_or(f32::NAN, |&v| v as f32));
+                    .extend(part(&c.prior_m, &run).iter().map(|&v| v as f32));
             }
         }
         Ok(out)
@@ -1074,29 +1078,54 @@ impl FusionInputs {
 /// Cells within `reach` cells (Chebyshev distance) of a marked cell: a box dilation, rows then
 /// columns, by running counts.
 fn dilate(rows: usize, cols: usize, marked: &[bool], reach: usize) -> Vec<bool> {
-    let pass = |input: &[bool], outer: usize, inner: usize, at: &dyn Fn(usize, usize) -> usize| {
-        let mut out = vec![false; input.len()];
-        for o in 0..outer {
-            // prefix[k] = marked cells among the first k along this line.
-            let mut prefix = Vec::with_capacity(inner + 1);
-            prefix.push(0usize);
-            for k in 0..inner {
-                let m = input.get(at(o, k)).copied().unwrap_or(false);
-                prefix.push(prefix.last().copied().unwrap_or(0) + usize::from(m));
+    let n = rows * cols;
+    if marked.len() != n || cols == 0 {
+        return vec![false; marked.len()];
+    }
+    // Along the rows: a running count of the marked cells in [k - reach, k + reach].
+    let mut along_rows = vec![false; n];
+    for (src, dst) in marked
+        .chunks_exact(cols)
+        .zip(along_rows.chunks_exact_mut(cols))
+    {
+        let mut inside: usize = src.iter().take(reach).map(|&m| usize::from(m)).sum();
+        for (k, out) in dst.iter_mut().enumerate() {
+            inside += src.get(k + reach).map_or(0, |&m| usize::from(m));
+            if k > reach {
+                inside -= src.get(k - reach - 1).map_or(0, |&m| usize::from(m));
             }
-            for k in 0..inner {
-                let lo = k.saturating_sub(reach);
-                let hi = (k + reach + 1).min(inner);
-                let n = prefix.get(hi).copied().unwrap_or(0) - prefix.get(lo).copied().unwrap_or(0);
-                if let Some(v) = out.get_mut(at(o, k)) {
-                    *v = n > 0;
-                }
-            }
+            *out = inside > 0;
         }
-        out
+    }
+    // Along the columns, row-major: a running count per column over [r - reach, r + reach].
+    let row_of = |r: usize| along_rows.get(r * cols..(r + 1) * cols).unwrap_or(&[]);
+    let mut inside = vec![0u32; cols];
+    let add = |r: usize, sign: i64, inside: &mut [u32]| {
+        for (count, &m) in inside.iter_mut().zip(row_of(r)) {
+            *count = (i64::from(*count) + sign * i64::from(m)) as u32;
+        }
     };
-    let along_rows = pass(marked, rows, cols, &|r, c| r * cols + c);
-    pass(&along_rows, cols, rows, &|c, r| r * cols + c)
+    for r in 0..reach.min(rows) {
+        add(r, 1, &mut inside);
+    }
+    let mut out = vec![false; n];
+    for (r, dst) in out.chunks_exact_mut(cols).enumerate() {
+        if r + reach < rows {
+            add(r + reach, 1, &mut inside);
+        }
+        if r > reach {
+            add(r - reach - 1, -1, &mut inside);
+        }
+        for (o, &count) in dst.iter_mut().zip(&inside) {
+            *o = count > 0;
+        }
+    }
+    out
+}
+
+/// The storage cells of `run` (empty when out of range, which the callers' runs never are).
+fn part<'a, T>(values: &'a [T], run: &std::ops::Range<usize>) -> &'a [T] {
+    values.get(run.clone()).unwrap_or(&[])
 }
 
 /// The zoom levels of a config, coarsest first.
@@ -1208,6 +1237,55 @@ mod tests {
         let (r, c) = w.geometry.cell_of(e, n)?;
         let i = w.geometry.index(r, c);
         (w.count[i] > 0).then_some(w.mean_m[i])
+    }
+
+    #[test]
+    fn dilation_marks_every_cell_within_reach_of_a_mark() {
+        let (rows, cols) = (23, 31);
+        let mut state = 12345u64;
+        let marked: Vec<bool> = (0..rows * cols)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (state >> 33) % 29 == 0
+            })
+            .collect();
+        for reach in [0, 1, 3, 40] {
+            let got = dilate(rows, cols, &marked, reach);
+            for r in 0..rows {
+                for c in 0..cols {
+                    // A square of side 2 reach + 1 (the two passes).
+                    let want = (r.saturating_sub(reach)..=(r + reach).min(rows - 1)).any(|rr| {
+                        (c.saturating_sub(reach)..=(c + reach).min(cols - 1))
+                            .any(|cc| marked[rr * cols + cc])
+                    });
+                    assert_eq!(got[r * cols + c], want, "reach {reach} at ({r}, {c})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_export_follows_the_circular_buffer() {
+        let mut d = dem(config(16, 1.0));
+        let points = sample(&d, 1, |e, n| 3.0 * e + 0.5 * n);
+        d.add_points(1, &points);
+        d.follow(5.2, -3.4, None).unwrap_or_else(|e| panic!("{e}"));
+        let w = d.export().unwrap_or_else(|e| panic!("{e}"));
+        for row in 0..16 {
+            for col in 0..16 {
+                let i = d.slot(row, col);
+                let j = w.geometry.index(row, col);
+                assert_eq!(w.count[j], d.cells.count[i]);
+                let (e, n) = w.geometry.cell_centre(row, col);
+                if w.count[j] > 0 {
+                    assert!((f64::from(w.mean_m[j]) - (3.0 * e + 0.5 * n)).abs() < 1e-3);
+                } else {
+                    assert!(w.mean_m[j].is_nan());
+                }
+            }
+        }
     }
 
     #[test]
