@@ -26,10 +26,10 @@ impl Background {
     /// The stage's nice value. Where the critical threads run real-time (`realtime`), nothing
     /// of normal priority can delay them, so the two stages on the frame -> site path (the
     /// terrain thread's preparation and the fusion with its assessment) keep the default
-    /// priority: at nice 10 the fusion got a tenth of a core shared with the API's workers,
-    /// and frame -> site grew by half under the end-to-end bench's 1000 queries/s. Otherwise
-    /// they give way to the estimator, which then runs at nice [`CRITICAL_NICE`] or the
-    /// default.
+    /// priority: at nice 10 the fusion's weight is a tenth of a default thread's, so under load
+    /// (the API's workers answering 1000 queries/s) it gave them the core while frame -> site
+    /// waited. Otherwise they give way to the estimator, which then runs at nice
+    /// [`CRITICAL_NICE`] or the default.
     pub fn nice(self, realtime: bool) -> i32 {
         match (self, realtime) {
             (Background::Fusion | Background::Terrain, true) => 0,
