@@ -1033,13 +1033,20 @@ impl FusionInputs {
         let previous_everywhere = !self.cold
             && self.previous_m.len() == g.rows * g.cols
             && self.previous_m.iter().all(|p| p.is_finite());
-        let mut initial = if previous_everywhere {
-            self.previous_m.clone()
-        } else {
-            fusion::init::paper_init(g.rows, g.cols, &readings)?
+        // Where the window only moved (a few rows or columns new to it), its new cells start
+        // from the nearest previous value: the paper's initialisation of the whole grid for
+        // them was 4-5 ms of each such fusion, and it is only a starting point.
+        let moved = (!self.cold && !previous_everywhere)
+            .then(|| fill_from_nearest(g.rows, g.cols, &self.previous_m))
+            .flatten();
+        let warm_from_moved = moved.is_some();
+        let mut initial = match moved {
+            _ if previous_everywhere => self.previous_m.clone(),
+            Some(filled) => filled,
+            None => fusion::init::paper_init(g.rows, g.cols, &readings)?,
         };
-        let mut warm = previous_everywhere;
-        if !self.cold && !previous_everywhere {
+        let mut warm = previous_everywhere || warm_from_moved;
+        if !self.cold && !previous_everywhere && !warm_from_moved {
             for (x, &p) in initial.iter_mut().zip(&self.previous_m) {
                 if p.is_finite() {
                     *x = p;
@@ -1121,6 +1128,64 @@ fn dilate(rows: usize, cols: usize, marked: &[bool], reach: usize) -> Vec<bool> 
         }
     }
     out
+}
+
+/// `previous` (rows x cols) with each missing (non-finite) cell set to the nearest value in its
+/// row, and each row with none to the nearest row's filled values; None when most cells are
+/// missing (a zoom or a jump: the paper's initialisation is the better start then).
+fn fill_from_nearest(rows: usize, cols: usize, previous: &[f64]) -> Option<Vec<f64>> {
+    if cols == 0 || previous.len() != rows * cols {
+        return None;
+    }
+    let missing = previous.iter().filter(|v| !v.is_finite()).count();
+    if missing * 2 > previous.len() {
+        return None;
+    }
+    let mut out = previous.to_vec();
+    let mut filled_rows = vec![false; rows];
+    for (row, done) in out.chunks_exact_mut(cols).zip(&mut filled_rows) {
+        // Distance to the nearest finite value on the left, then fill from whichever side is
+        // nearer.
+        let mut left: Vec<Option<(usize, f64)>> = Vec::with_capacity(cols);
+        let mut last = None;
+        for (c, &v) in row.iter().enumerate() {
+            if v.is_finite() {
+                last = Some((c, v));
+            }
+            left.push(last);
+        }
+        if last.is_none() {
+            continue;
+        }
+        *done = true;
+        let mut right: Option<(usize, f64)> = None;
+        for c in (0..cols).rev() {
+            let v = row.get(c).copied().unwrap_or(f64::NAN);
+            if v.is_finite() {
+                right = Some((c, v));
+                continue;
+            }
+            let from_left = left.get(c).copied().flatten();
+            let pick = match (from_left, right) {
+                (Some((lc, lv)), Some((rc, rv))) => Some(if c - lc <= rc - c { lv } else { rv }),
+                (Some((_, v)), None) | (None, Some((_, v))) => Some(v),
+                (None, None) => None,
+            };
+            if let (Some(v), Some(slot)) = (pick, row.get_mut(c)) {
+                *slot = v;
+            }
+        }
+    }
+    // Rows with no value at all: the nearest filled row (there is one: at most half of the
+    // cells is missing).
+    let sources: Vec<usize> = (0..rows)
+        .filter(|&r| filled_rows.get(r) == Some(&true))
+        .collect();
+    for r in (0..rows).filter(|&r| filled_rows.get(r) == Some(&false)) {
+        let nearest = sources.iter().copied().min_by_key(|&s| s.abs_diff(r))?;
+        out.copy_within(nearest * cols..(nearest + 1) * cols, r * cols);
+    }
+    Some(out)
 }
 
 /// The storage cells of `run` (empty when out of range, which the callers' runs never are).
@@ -1240,6 +1305,32 @@ mod tests {
     }
 
     #[test]
+    fn a_moved_window_starts_its_new_cells_from_the_nearest_previous_values() {
+        let nan = f64::NAN;
+        // 4 x 5: the east column and the south row are new.
+        #[rustfmt::skip]
+        let previous = [
+            1.0, 2.0, 3.0, 4.0, nan,
+            5.0, nan, 7.0, 8.0, nan,
+            9.0, 10.0, 11.0, 12.0, nan,
+            nan, nan, nan, nan, nan,
+        ];
+        let filled = fill_from_nearest(4, 5, &previous).unwrap_or_else(|| panic!());
+        #[rustfmt::skip]
+        let want = [
+            1.0, 2.0, 3.0, 4.0, 4.0,
+            5.0, 5.0, 7.0, 8.0, 8.0,
+            9.0, 10.0, 11.0, 12.0, 12.0,
+            9.0, 10.0, 11.0, 12.0, 12.0,
+        ];
+        assert_eq!(filled, want);
+        // Mostly missing (a zoom): no fill, the paper's initialisation instead.
+        let mut sparse = vec![nan; 20];
+        sparse[3] = 1.0;
+        assert_eq!(fill_from_nearest(4, 5, &sparse), None);
+    }
+
+    #[test]
     fn dilation_marks_every_cell_within_reach_of_a_mark() {
         let (rows, cols) = (23, 31);
         let mut state = 12345u64;
@@ -1248,7 +1339,7 @@ mod tests {
                 state = state
                     .wrapping_mul(6364136223846793005)
                     .wrapping_add(1442695040888963407);
-                (state >> 33) % 29 == 0
+                (state >> 33).is_multiple_of(29)
             })
             .collect();
         for reach in [0, 1, 3, 40] {
