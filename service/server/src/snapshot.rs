@@ -68,6 +68,8 @@ pub struct DemStats {
     pub hazards_failed: u64,
     pub last_hazard_s: Option<f64>,
     pub max_hazard_s: f64,
+    /// Wall time of every hazard assessment so far, s (with its count: the mean).
+    pub total_hazard_s: f64,
     /// The regional map (the rover egress's): fusions done and failed, newest solve time, s.
     pub regional_fusions_completed: u64,
     pub regional_fusions_failed: u64,

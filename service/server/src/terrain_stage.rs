@@ -430,6 +430,7 @@ impl TerrainStage {
             let secs = h.time.as_secs_f64();
             s.last_hazard_s = Some(secs);
             s.max_hazard_s = s.max_hazard_s.max(secs);
+            s.total_hazard_s += secs;
             match h.result {
                 Ok(assessment) => {
                     s.hazards_completed += 1;

@@ -168,10 +168,13 @@ pub fn timings(s: &Snapshot) -> Value {
             "no DEM fusion has finished yet".to_owned()
         }),
     };
+    let assessed = d.hazards_completed + d.hazards_failed;
+    let hazard_mean_s = (assessed > 0).then(|| d.total_hazard_s / assessed as f64);
     let hazard = match d.last_hazard_s {
         Some(last) => Ok(json!({
             "lastS": last,
             "maxS": d.max_hazard_s,
+            "meanS": hazard_mean_s,
             "count": d.hazards_completed,
             "failed": d.hazards_failed,
         })),
@@ -244,6 +247,16 @@ mod tests {
         assert_eq!(f["lastS"], 0.1);
         assert_eq!(f["meanS"], 0.15);
         assert_eq!(f["count"], 2);
+        // The assessment's mean is over every assessment, failed ones too.
+        s.dem_stats.hazards_completed = 3;
+        s.dem_stats.hazards_failed = 1;
+        s.dem_stats.last_hazard_s = Some(0.02);
+        s.dem_stats.total_hazard_s = 0.1;
+        s.dem_stats.max_hazard_s = 0.04;
+        let t = timings(&s);
+        let h = &t["stages"][1];
+        assert_eq!(h["name"], "hazard");
+        assert_eq!(h["meanS"], 0.025);
     }
 
     #[test]

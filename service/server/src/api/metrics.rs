@@ -523,6 +523,12 @@ pub fn render(stats: &v1::Stats, snapshot: &Snapshot) -> String {
             snapshot.dem_stats.fusions_skipped as f64,
         ),
         (
+            "pinpoint_dem_window_moves_total",
+            "counter",
+            "Times the rolling DEM window moved with the lander (shifted by whole cells or rebuilt at a new cell size).",
+            snapshot.dem_stats.window_moves as f64,
+        ),
+        (
             "pinpoint_terrain_frames_dropped_total",
             "counter",
             "LIDAR and camera frames the terrain thread's full inbox could not take (dropped).",
