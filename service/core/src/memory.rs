@@ -15,14 +15,21 @@ pub const HEAP_BLOCK_LIMIT_BYTES: usize = 32 << 20;
 
 /// Free memory at the top of the heap kept rather than returned to the kernel.
 pub const KEEP_FREE_BYTES: usize = 1 << 30;
+/// malloc's top pad: what it asks the kernel for beyond each request (address space only until
+/// touched). It is also what keeps a thread's arena from unmapping a whole sub-heap once the
+/// sub-heap is free (glibc deletes such a heap whatever the trim threshold unless the pad
+/// covers it; a sub-heap is at most 64 MiB). Without it the fusion thread's arena gave its
+/// sub-heaps back after every fusion and page-faulted them in again in the next one (about
+/// 5000 faults, 20 MB, a fusion at 512²).
+pub const TOP_PAD_BYTES: usize = 64 << 20;
 
 /// Applies the policy above (glibc on Linux; elsewhere it does nothing). Returns whether the
-/// allocator took both settings.
+/// allocator took every setting.
 pub fn keep_freed_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         #[allow(unsafe_code)]
-        // SAFETY: `mallopt` only changes two of malloc's tuning parameters; it takes plain
+        // SAFETY: `mallopt` only changes three of malloc's tuning parameters; it takes plain
         // integers, touches no memory of ours, and is safe to call at any time.
         let ok = unsafe {
             libc::mallopt(
@@ -30,6 +37,7 @@ pub fn keep_freed_memory() -> bool {
                 HEAP_BLOCK_LIMIT_BYTES as libc::c_int,
             ) == 1
                 && libc::mallopt(libc::M_TRIM_THRESHOLD, KEEP_FREE_BYTES as libc::c_int) == 1
+                && libc::mallopt(libc::M_TOP_PAD, TOP_PAD_BYTES as libc::c_int) == 1
         };
         ok
     }

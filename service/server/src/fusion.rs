@@ -153,18 +153,43 @@ impl FusionWorker {
                         }
                     };
                     // The regional map is solved after the window's sites are sent (they use the
-                    // one before), so that it never delays them; only the very first one goes
-                    // first. Its outcome goes back with the next fusion's.
+                    // one before), so that it never delays them; only the very first one is
+                    // needed by the first sites, and it is solved beside the window's, on a
+                    // second thread (the other core is mostly idle). Its outcome goes back with
+                    // the next fusion's.
                     let (mut regional, mut later) = (carried.take(), None);
-                    match job.regional {
+                    let timed_window = |window: &FusionInputs| {
+                        let start = Instant::now();
+                        let result = window.solve();
+                        (result, start.elapsed())
+                    };
+                    let (result, solve_time) = match job.regional {
                         Some(inputs) if regional_map.is_none() => {
-                            regional = Some(solve_regional(inputs, &mut regional_map));
+                            let (first, window) = std::thread::scope(|scope| {
+                                let first = scope.spawn(|| {
+                                    let mut map = None;
+                                    let outcome = solve_regional(inputs, &mut map);
+                                    (outcome, map)
+                                });
+                                let window = timed_window(&job.window);
+                                (first.join(), window)
+                            });
+                            match first {
+                                Ok((outcome, map)) => {
+                                    regional = Some(outcome);
+                                    regional_map = map;
+                                }
+                                // A panic in the solver: the window's outcome still goes back,
+                                // and the next regional turn tries again.
+                                Err(_) => tracing::error!("the first regional map solve panicked"),
+                            }
+                            window
                         }
-                        other => later = other,
-                    }
-                    let start = Instant::now();
-                    let result = job.window.solve();
-                    let solve_time = start.elapsed();
+                        other => {
+                            later = other;
+                            timed_window(&job.window)
+                        }
+                    };
                     let hazard = match (&hazard, &result) {
                         (Some(job), Ok(fused)) => {
                             let start = Instant::now();
