@@ -6,8 +6,10 @@
 //! in again (the kernel clearing each 4 KiB page): measured 15 % of the hazard layers' time
 //! at 1024² (205 → 175 ms). [`keep_freed_memory`] tells malloc to serve such blocks from its
 //! heap and to keep freed heap memory for reuse, so the process's memory settles at its peak
-//! working set rather than rising and falling with each assessment. Binaries call it once,
-//! first thing; it is process-wide, so a library never calls it on its own.
+//! working set rather than rising and falling with each assessment; it also pads the top of
+//! each heap so that a worker thread's arena keeps its sub-heaps ([`TOP_PAD_BYTES`]).
+//! Binaries call it once, first thing; it is process-wide, so a library never calls it on its
+//! own.
 
 /// Blocks up to this size come from malloc's heap rather than their own mapping (glibc's
 /// largest allowed threshold on 64-bit systems).
