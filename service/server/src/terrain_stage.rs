@@ -26,8 +26,10 @@ use crate::config::{Config, ConfigError, FusionClock};
 use crate::fusion::{FusionJob, FusionOutcome, FusionWorker, HazardJob};
 use crate::snapshot::{DemStats, HazardSnapshot};
 
-/// The longest a due fusion waits for a fresh LIDAR or camera frame, in fusion periods.
+/// The longest a due fusion waits for a fresh LIDAR or camera frame, in fusion periods, and at
+/// most (a long period must not hold stale data for long), s.
 const FUSION_HOLD_PERIODS: f64 = 0.25;
+const FUSION_HOLD_MAX_S: f64 = 0.25;
 
 /// What the terrain stage contributes to a snapshot.
 #[derive(Debug, Clone)]
@@ -109,7 +111,9 @@ impl TerrainStage {
             in_flight_data_accepted_at: None,
             dem_dirty: false,
             fusion_period: Duration::from_secs_f64(config.dem.fusion_period_s),
-            fusion_hold: Duration::from_secs_f64(config.dem.fusion_period_s * FUSION_HOLD_PERIODS),
+            fusion_hold: Duration::from_secs_f64(
+                (config.dem.fusion_period_s * FUSION_HOLD_PERIODS).min(FUSION_HOLD_MAX_S),
+            ),
             mission_period_ns: (config.dem.fusion_clock == FusionClock::Mission)
                 .then(|| ((config.dem.fusion_period_s * 1e9) as u64).max(1)),
             mission_slot: None,
@@ -503,5 +507,100 @@ impl TerrainStage {
             hazard: self.hazard.clone(),
             lidar_frames_unplaced: self.lidar_frames_unplaced,
         }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::panic)]
+mod tests {
+    use super::*;
+    use nalgebra::{Point3, Translation3};
+    use pinpoint_core::frame::{FrameHeader, LidarData, LidarScan};
+    use pinpoint_core::sensor::SensorId;
+
+    /// A LIDAR frame of 400 returns from 100 m above flat ground at 2 m.
+    fn lidar(t_ns: u64) -> Frame {
+        let points: Vec<Point3<f32>> = (0..400)
+            .map(|i| Point3::new((i % 20) as f32 - 10.0, (i / 20) as f32 - 10.0, -98.0))
+            .collect();
+        Frame {
+            header: FrameHeader {
+                t_ns,
+                sensor_id: SensorId::new("lidar0").unwrap_or_else(|e| panic!("{e}")),
+                seq: t_ns,
+            },
+            payload: Payload::Lidar(LidarScan {
+                extrinsics: Isometry3::identity(),
+                data: LidarData::Points(points),
+            }),
+        }
+    }
+
+    fn pose() -> Option<Result<Isometry3<f64>, Unavailable>> {
+        Some(Ok(Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 100.0),
+            nalgebra::UnitQuaternion::identity(),
+        )))
+    }
+
+    /// Polls at `now` until the fusion in flight is back.
+    fn finish_in_flight(stage: &mut TerrainStage, now: Instant) {
+        let start = Instant::now();
+        while stage.fusion_in_flight() {
+            stage.poll_fusion(now);
+            assert!(start.elapsed() < Duration::from_secs(30), "no fused map");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    #[test]
+    fn a_due_fusion_waits_for_fresh_data_and_keeps_its_cadence() {
+        let mut config = Config::default();
+        config.dem.rows = 64;
+        config.dem.cols = 64;
+        config.dem.fusion_period_s = 0.5;
+        let telemetry = Arc::new(Telemetry::new(&config.pipeline.deadlines));
+        let mut stage = TerrainStage::new(&config, telemetry).unwrap_or_else(|e| panic!("{e}"));
+        let t0 = Instant::now();
+        let at = |s: f64| t0 + Duration::from_secs_f64(s);
+        stage.ingest(&lidar(1), pose(), Some(t0));
+        // The first fusion goes at once.
+        stage.poll_fusion(t0);
+        assert_eq!(stage.dispatches, 1);
+        finish_in_flight(&mut stage, at(0.1));
+        // Data from before the next slot opens (at 0.5 s): due, but it waits for fresh data.
+        stage.ingest(&lidar(2), pose(), Some(at(0.3)));
+        stage.poll_fusion(at(0.5));
+        stage.poll_fusion(at(0.6));
+        assert_eq!(stage.dispatches, 1, "held for fresh data");
+        // A frame after the slot opened goes out with everything before it.
+        stage.ingest(&lidar(3), pose(), Some(at(0.61)));
+        stage.poll_fusion(at(0.61));
+        assert_eq!(stage.dispatches, 2);
+        assert!(
+            stage
+                .dem_stats
+                .last_dispatch_data_age_s
+                .is_some_and(|a| a < 0.1),
+            "{:?}",
+            stage.dem_stats.last_dispatch_data_age_s
+        );
+        finish_in_flight(&mut stage, at(0.7));
+        // The slots keep their cadence: the next one opens at 1.0 s, not 0.61 + 0.5 s. With no
+        // fresh frame it goes once the hold (a quarter period) is over.
+        stage.ingest(&lidar(4), pose(), Some(at(0.8)));
+        stage.poll_fusion(at(1.0));
+        stage.poll_fusion(at(1.1));
+        assert_eq!(stage.dispatches, 2, "held");
+        stage.poll_fusion(at(1.13));
+        assert_eq!(stage.dispatches, 3, "the hold is over");
+        finish_in_flight(&mut stage, at(1.3));
+        // A frame without an acceptance time leaves the newest one as it was: the slot at
+        // 1.5 s waits out its hold.
+        stage.ingest(&lidar(5), pose(), None);
+        stage.poll_fusion(at(1.5));
+        assert_eq!(stage.dispatches, 3);
+        stage.poll_fusion(at(1.63));
+        assert_eq!(stage.dispatches, 4);
     }
 }
