@@ -238,6 +238,32 @@ fn hist_summary(b: &[(f64, u64)]) -> Value {
     })
 }
 
+/// [`hist_summary`] plus how many observations exceeded `target_s` (a bucket bound) and the
+/// upper bound of the highest bucket holding any (null when there are none or it is +Inf):
+/// how far the tail goes past a target, which a p99 alone hides.
+fn hist_summary_against(b: &[(f64, u64)], target_s: f64, key: &str) -> Value {
+    let mut v = hist_summary(b);
+    let total = b.last().map_or(0, |x| x.1);
+    let within = b
+        .iter()
+        .rev()
+        .find(|(le, _)| *le <= target_s * (1.0 + 1e-9))
+        .map_or(0, |x| x.1);
+    // The bucket where the cumulative count reaches the total.
+    let max_le = b
+        .iter()
+        .find(|(_, n)| *n >= total && total > 0)
+        .map(|x| x.0);
+    if let Some(o) = v.as_object_mut() {
+        o.insert(key.to_owned(), json!(total.saturating_sub(within)));
+        o.insert(
+            "max_bucket_ms".to_owned(),
+            json!(max_le.filter(|le| le.is_finite()).map(|le| le * 1e3)),
+        );
+    }
+    v
+}
+
 /// A `/proc/<pid>/status` field in kB, as MiB.
 fn proc_status_mb(pid: u32, field: &str) -> Option<f64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
@@ -466,8 +492,8 @@ async fn nominal_run(spec: &RunSpec<'_>, args: &E2eArgs) -> Result<Value, String
         "snapshots_published": stats.snapshots_published,
         "first_site_after_s": first_site_s,
         "frame_to_state": hist_summary(&f2s),
-        "frame_to_site": hist_summary(&f2site),
-        "shm_ingest": hist_summary(&shm_ingest),
+        "frame_to_site": hist_summary_against(&f2site, 0.150, "over_150_ms"),
+        "shm_ingest": hist_summary_against(&shm_ingest, 100e-6, "over_100_us"),
         "stages": {
             "state": hist_summary(&stage("state")),
             "flow": hist_summary(&stage("flow")),
@@ -744,4 +770,32 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
             "The simulated acquisition runs in this process on the same 2 cores as pinpointd and the query clients."
         ],
     }))
+}
+
+#[cfg(test)]
+#[allow(clippy::panic)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_summary_against_a_target_counts_what_exceeds_it() {
+        // Cumulative counts, as /metrics has them.
+        let b = [
+            (0.1, 5),
+            (0.15, 8),
+            (0.2, 9),
+            (0.25, 10),
+            (0.3, 10),
+            (f64::INFINITY, 10),
+        ];
+        let v = hist_summary_against(&b, 0.150, "over_150_ms");
+        assert_eq!(v["count"], 10);
+        assert_eq!(v["over_150_ms"], 2);
+        assert_eq!(v["max_bucket_ms"], 250.0);
+        assert_eq!(v["p99_ms"], 250.0);
+        let empty = [(0.1, 0), (f64::INFINITY, 0)];
+        let v = hist_summary_against(&empty, 0.1, "over");
+        assert_eq!(v["over"], 0);
+        assert!(v["max_bucket_ms"].is_null());
+    }
 }
