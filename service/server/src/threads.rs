@@ -49,21 +49,23 @@ pub fn set_own_background(stage: Background) {
 pub fn realtime_allowed() -> bool {
     static ALLOWED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ALLOWED.get_or_init(|| {
-        std::thread::spawn(|| {
-            use thread_priority::unix::{
-                RealtimeThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
-                thread_native_id,
-            };
-            set_thread_priority_and_policy(
-                thread_native_id(),
-                thread_priority::ThreadPriority::Min,
-                ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
-            )
-            .is_ok()
-        })
-        .join()
-        .unwrap_or(false)
+        std::thread::spawn(|| set_own_fifo().is_ok())
+            .join()
+            .unwrap_or(false)
     })
+}
+
+/// Makes the calling thread SCHED_FIFO at the lowest real-time priority.
+fn set_own_fifo() -> Result<(), thread_priority::Error> {
+    use thread_priority::unix::{
+        RealtimeThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+        thread_native_id,
+    };
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        thread_priority::ThreadPriority::Min,
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
 }
 
 /// Nice value of the latency-critical threads (the pipeline thread, i.e. the state estimator,
@@ -90,16 +92,7 @@ pub enum Critical {
 /// publish -> accepted p99 went from <= 2 ms at nice -10 to <= 500 us with SCHED_FIFO: a nice
 /// value only weighs the share of the CPU, it does not make a waking thread run first.
 pub fn set_own_critical() -> Critical {
-    use thread_priority::unix::{
-        RealtimeThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
-        thread_native_id,
-    };
-    let fifo = set_thread_priority_and_policy(
-        thread_native_id(),
-        thread_priority::ThreadPriority::Min,
-        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
-    );
-    match fifo {
+    match set_own_fifo() {
         Ok(()) => Critical::Fifo,
         Err(e) => {
             let name = std::thread::current().name().unwrap_or("?").to_owned();

@@ -390,17 +390,29 @@ pub fn fit_threads(
     let bands = row_bands(reach..rows - reach, threads);
     let views = out.row_views(cols, &bands);
     let setup = &setup;
-    std::thread::scope(|scope| {
-        let mut bands = bands.into_iter().zip(views);
-        let here = bands.next();
-        for (rows, out) in bands {
-            scope.spawn(move || crate::simd::widest(FitBand { setup, rows, out }));
-        }
-        if let Some((rows, out)) = here {
-            crate::simd::widest(FitBand { setup, rows, out });
-        }
+    on_threads(bands.into_iter().zip(views).collect(), |(rows, out)| {
+        crate::simd::widest(FitBand { setup, rows, out })
     });
     Ok(out)
+}
+
+/// `work` on each of `items`: the first on the calling thread, the others on scoped threads
+/// of their own; the results in the order of `items`. A panic in any is resumed here.
+pub(crate) fn on_threads<I: Send, T: Send>(items: Vec<I>, work: impl Fn(I) -> T + Sync) -> Vec<T> {
+    let work = &work;
+    std::thread::scope(|scope| {
+        let mut items = items.into_iter();
+        let here = items.next();
+        let others: Vec<_> = items.map(|item| scope.spawn(move || work(item))).collect();
+        let mut results: Vec<T> = here.map(work).into_iter().collect();
+        for other in others {
+            match other.join() {
+                Ok(result) => results.push(result),
+                Err(panic) => std::panic::resume_unwind(panic),
+            }
+        }
+        results
+    })
 }
 
 /// `rows` cut into at most `threads` contiguous bands of nearly equal height (none empty).

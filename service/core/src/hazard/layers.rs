@@ -695,30 +695,12 @@ impl crate::simd::Kernel for VerdictKernel<'_> {
 /// same whatever the split).
 fn verdict(input: &VerdictInput<'_>, threads: usize) -> VerdictLayers {
     let bands = footprint::row_bands(0..input.g.rows, threads);
-    if bands.len() <= 1 {
-        return crate::simd::widest(VerdictKernel(input, 0..input.g.rows));
-    }
-    let parts: Vec<VerdictLayers> = std::thread::scope(|scope| {
-        let mut bands = bands.into_iter();
-        let here = bands.next();
-        let others: Vec<_> = bands
-            .map(|rows| scope.spawn(move || crate::simd::widest(VerdictKernel(input, rows))))
-            .collect();
-        let mut parts: Vec<VerdictLayers> = here
-            .map(|rows| crate::simd::widest(VerdictKernel(input, rows)))
-            .into_iter()
-            .collect();
-        for other in others {
-            // A band's thread only panics where the one-thread verdict would have.
-            match other.join() {
-                Ok(part) => parts.push(part),
-                Err(panic) => std::panic::resume_unwind(panic),
-            }
-        }
-        parts
-    });
-    let mut parts = parts.into_iter();
+    let mut parts = footprint::on_threads(bands, |rows| {
+        crate::simd::widest(VerdictKernel(input, rows))
+    })
+    .into_iter();
     let Some(mut out) = parts.next() else {
+        // No rows (the grid is checked to have some).
         return crate::simd::widest(VerdictKernel(input, 0..input.g.rows));
     };
     for part in parts {

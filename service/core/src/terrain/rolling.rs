@@ -1143,10 +1143,11 @@ fn fill_from_nearest(rows: usize, cols: usize, previous: &[f64]) -> Option<Vec<f
     }
     let mut out = previous.to_vec();
     let mut filled_rows = vec![false; rows];
+    let mut left: Vec<Option<(usize, f64)>> = Vec::with_capacity(cols);
     for (row, done) in out.chunks_exact_mut(cols).zip(&mut filled_rows) {
         // Distance to the nearest finite value on the left, then fill from whichever side is
         // nearer.
-        let mut left: Vec<Option<(usize, f64)>> = Vec::with_capacity(cols);
+        left.clear();
         let mut last = None;
         for (c, &v) in row.iter().enumerate() {
             if v.is_finite() {

@@ -1109,22 +1109,31 @@ fn vertical_rhs<const NINE: bool>(
         h[c] = bb[c] - s[c] * xs[c] - sn[c] * xn[c];
     }
     if NINE {
-        let (se, sen, sw, swn) = (
-            w(&st.se, k0),
-            w(&st.se, k0 - n - 1),
-            w(&st.sw, k0),
-            w(&st.sw, k0 - n + 1),
-        );
-        let (xse, xnw, xsw, xne) = (
-            w(x, k0 + n + 1),
-            w(x, k0 - n - 1),
-            w(x, k0 + n - 1),
-            w(x, k0 - n + 1),
-        );
+        let [se, sen, sw, swn, xse, xnw, xsw, xne] = corners(st, x, k0);
         for c in 0..n {
             h[c] -= se[c] * xse[c] + sen[c] * xnw[c] + sw[c] * xsw[c] + swn[c] * xne[c];
         }
     }
+}
+
+/// The diagonal couplings of the row starting at `k0` (a nine-point level) and the values they
+/// couple to, each a row of `cols`: the cell's south-east weight, its north-west neighbour's
+/// south-east weight, the cell's south-west weight, its north-east neighbour's south-west
+/// weight, then x to the south-east, north-west, south-west and north-east.
+#[inline(always)]
+fn corners<'a>(st: &'a Stencil<f32>, x: &'a [f32], k0: usize) -> [&'a [f32]; 8] {
+    let n = st.cols;
+    let w = |v, at| window(v, at, n);
+    [
+        w(&st.se, k0),
+        w(&st.se, k0 - n - 1),
+        w(&st.sw, k0),
+        w(&st.sw, k0 - n + 1),
+        w(x, k0 + n + 1),
+        w(x, k0 - n - 1),
+        w(x, k0 + n - 1),
+        w(x, k0 - n + 1),
+    ]
 }
 
 /// Rows of one colour solved together: their Thomas recurrences are latency-bound, and
@@ -1234,18 +1243,7 @@ fn column_lines<const NINE: bool>(
             );
             let (xe, xw, xn) = (w(x, k0 + 1), w(x, k0 - 1), w(x, k0 - n));
             if NINE {
-                let (se, sen, sw, swn) = (
-                    w(&st.se, k0),
-                    w(&st.se, k0 - n - 1),
-                    w(&st.sw, k0),
-                    w(&st.sw, k0 - n + 1),
-                );
-                let (xse, xnw, xsw, xne) = (
-                    w(x, k0 + n + 1),
-                    w(x, k0 - n - 1),
-                    w(x, k0 + n - 1),
-                    w(x, k0 - n + 1),
-                );
+                let [se, sen, sw, swn, xse, xnw, xsw, xne] = corners(st, x, k0);
                 for c in 0..n {
                     let rhs = bb[c]
                         - e[c] * xe[c]
