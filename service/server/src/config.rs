@@ -62,6 +62,11 @@ pub struct PipelineConfig {
     /// there is none) on the iceoryx2 topic `<ingest.shm_prefix>/pinpoint/v1/sites`, each
     /// time it changes.
     pub shm_sites_topic: bool,
+    /// Keep every CPU out of its idle state while pinpointd runs (one SCHED_IDLE spinner per
+    /// CPU; see `threads::KeepAwake`), so that a woken ingest or pipeline thread runs at once.
+    /// On a virtual machine a halted vCPU takes 30-300 us to wake; the price is that the CPUs
+    /// never sleep (power). `false` lets idle CPUs sleep.
+    pub keep_cores_awake: bool,
     /// Per-stage deadlines (`[pipeline.deadlines]`): a stage that takes longer is counted in
     /// `pinpoint_stage_deadline_misses_total` and logged (at most once a second per stage);
     /// nothing is stopped or dropped.
@@ -439,6 +444,7 @@ impl Default for PipelineConfig {
             snapshot_max_rate_hz: 50.0,
             shm_state_topic: true,
             shm_sites_topic: true,
+            keep_cores_awake: true,
             deadlines: StageDeadlines::default(),
         }
     }

@@ -45,6 +45,14 @@ pub async fn run(
     on_bound: impl FnOnce(Bound),
 ) -> anyhow::Result<()> {
     config.validate()?;
+    let _awake = config.pipeline.keep_cores_awake.then(|| {
+        let awake = crate::threads::KeepAwake::start();
+        tracing::info!(
+            cpus = awake.spinners(),
+            "keeping the cores awake (pipeline.keep_cores_awake)"
+        );
+        awake
+    });
     let ingestor = Arc::new(Ingestor::new(&config));
     let recorder = match record {
         Some(path) => {

@@ -131,6 +131,91 @@ pub fn set_own_nice(nice: i32) -> bool {
     set.is_ok()
 }
 
+/// Keeps every CPU this process may run on out of its idle state, so that a latency-critical
+/// thread woken by a frame starts at once. On a virtual machine an idle vCPU halts and returns
+/// to the host, which must schedule it again before the woken thread can run: measured on the
+/// 2-vCPU dev VM (no cpuidle driver) with an eventfd woken every 2 ms from another process,
+/// wake-up latency p50 26-37 us and p99 85-170 us with the vCPUs halting, against p50 2-4 us and
+/// p99 11-20 us with them kept awake. This is `idle=poll` for one process: a SCHED_IDLE thread
+/// per CPU spins (with the CPU's pause hint) only when nothing else wants that CPU, and any
+/// normal or real-time thread that wakes there preempts it at once. The price is power: the
+/// CPUs never sleep while pinpointd runs (`pipeline.keep_cores_awake = false` lets them).
+#[derive(Debug)]
+pub struct KeepAwake {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    spinners: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl KeepAwake {
+    /// Starts one spinner on each CPU of this process's affinity mask. A spinner that cannot
+    /// be pinned or made SCHED_IDLE stops at once (logged): spinning at normal priority would
+    /// take the CPU from real work.
+    pub fn start() -> KeepAwake {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let cpus: Vec<usize> = match rustix::thread::sched_getaffinity(None) {
+            Ok(set) => (0..rustix::thread::CpuSet::MAX_CPU)
+                .filter(|&c| set.is_set(c))
+                .collect(),
+            Err(e) => {
+                tracing::info!("cores not kept awake: cannot read the CPU affinity ({e})");
+                Vec::new()
+            }
+        };
+        let spinners = cpus
+            .into_iter()
+            .filter_map(|cpu| {
+                let stop = stop.clone();
+                std::thread::Builder::new()
+                    .name(format!("keep-awake-{cpu}"))
+                    .spawn(move || {
+                        if let Err(why) = become_idle_spinner(cpu) {
+                            tracing::info!(cpu, "core not kept awake: {why}");
+                            return;
+                        }
+                        while !stop.load(Ordering::Relaxed) {
+                            std::hint::spin_loop();
+                        }
+                    })
+                    .map_err(|e| tracing::info!(cpu, "core not kept awake: {e}"))
+                    .ok()
+            })
+            .collect();
+        KeepAwake { stop, spinners }
+    }
+
+    /// How many spinner threads were started (one per CPU in the affinity mask).
+    pub fn spinners(&self) -> usize {
+        self.spinners.len()
+    }
+}
+
+impl Drop for KeepAwake {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for s in self.spinners.drain(..) {
+            let _ = s.join();
+        }
+    }
+}
+
+/// Pins the calling thread to `cpu` and makes it SCHED_IDLE.
+fn become_idle_spinner(cpu: usize) -> Result<(), String> {
+    use thread_priority::unix::{
+        NormalThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+        thread_native_id,
+    };
+    let mut one = rustix::thread::CpuSet::new();
+    one.set(cpu);
+    rustix::thread::sched_setaffinity(None, &one).map_err(|e| format!("cannot pin: {e}"))?;
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        thread_priority::ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
+    )
+    .map_err(|e| format!("SCHED_IDLE refused: {e:?}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -174,5 +259,46 @@ mod tests {
         }
         // The test thread itself is untouched.
         assert_ne!(thread_schedule_policy().unwrap(), fifo);
+    }
+
+    #[test]
+    fn kept_awake_cores_spin_only_at_idle_priority_and_stop_on_drop() {
+        let cpus = rustix::thread::sched_getaffinity(None).unwrap().count() as usize;
+        let awake = KeepAwake::start();
+        assert_eq!(awake.spinners(), cpus);
+        // Each spinner is SCHED_IDLE and pinned to one CPU: read back from /proc.
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let tids: Vec<i32> = std::fs::read_dir("/proc/self/task")
+            .unwrap()
+            .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+            .collect();
+        let mut spinning = 0;
+        for tid in tids {
+            let comm =
+                std::fs::read_to_string(format!("/proc/self/task/{tid}/comm")).unwrap_or_default();
+            if !comm.starts_with("keep-awake-") {
+                continue;
+            }
+            spinning += 1;
+            let pid = rustix::process::Pid::from_raw(tid).unwrap();
+            let mask = rustix::thread::sched_getaffinity(Some(pid)).unwrap();
+            assert_eq!(mask.count(), 1, "{comm}");
+            // The policy is the stat file's 41st field; SCHED_IDLE is 5 (sched(7)).
+            let stat = std::fs::read_to_string(format!("/proc/self/task/{tid}/stat")).unwrap();
+            let after_comm = &stat[stat.rfind(')').unwrap() + 2..];
+            let policy_field: i32 = after_comm.split(' ').nth(38).unwrap().parse().unwrap();
+            assert_eq!(policy_field, 5, "{comm}");
+        }
+        assert_eq!(spinning, cpus);
+        drop(awake);
+        let left = std::fs::read_dir("/proc/self/task")
+            .unwrap()
+            .filter_map(|e| {
+                let tid = e.ok()?.file_name();
+                std::fs::read_to_string(format!("/proc/self/task/{}/comm", tid.to_str()?)).ok()
+            })
+            .filter(|c| c.starts_with("keep-awake-"))
+            .count();
+        assert_eq!(left, 0);
     }
 }
