@@ -74,6 +74,53 @@ fn avx2<K: Kernel>(kernel: K) -> K::Output {
     kernel.run()
 }
 
+/// e^x, written so that a loop over it vectorises (no calls, no branches): Cody-Waite range
+/// reduction `x = n ln 2 + r` with |r| <= ln 2 / 2, a degree-13 Taylor polynomial of e^r (its
+/// truncation error is below 1e-17 relative), and 2^n put into the exponent bits. Within
+/// 2 ulp of the C library's `exp` on the range it covers (tested); `x` is clamped to
+/// [-708, 709], so e^x below e^-708 (~3e-308) comes out as e^-708 rather than a subnormal or 0,
+/// and NaN stays NaN. Plain multiplies and adds (never fused), so every vector level gives
+/// the same bits.
+#[inline(always)]
+pub fn exp(x: f64) -> f64 {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    // ln 2 split: the high part has 32 significant bits, so n * LN2_HI is exact.
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    // 1.5 * 2^52: adding it rounds to the nearest integer, which lands in the low mantissa bits.
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+    let x = x.clamp(-708.0, 709.0);
+    let t = x * LOG2E + ROUND;
+    let n = t - ROUND;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let mut p = 1.0 / 6_227_020_800.0;
+    for &f in INV_FACTORIAL.iter().skip(1).rev() {
+        p = p * r + f;
+    }
+    let p = p * r + 1.0;
+    // n is in [-1022, 1023]: the low 32 bits of t hold it (two's complement).
+    let n_bits = (t.to_bits() as i64).wrapping_sub(ROUND.to_bits() as i64);
+    let scale = f64::from_bits(((n_bits + 1023) as u64) << 52);
+    p * scale
+}
+
+/// 1 / k! for k = 0..13 (each one division, correctly rounded).
+const INV_FACTORIAL: [f64; 13] = [
+    1.0,
+    1.0,
+    1.0 / 2.0,
+    1.0 / 6.0,
+    1.0 / 24.0,
+    1.0 / 120.0,
+    1.0 / 720.0,
+    1.0 / 5_040.0,
+    1.0 / 40_320.0,
+    1.0 / 362_880.0,
+    1.0 / 3_628_800.0,
+    1.0 / 39_916_800.0,
+    1.0 / 479_001_600.0,
+];
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -92,5 +139,28 @@ mod tests {
     fn the_widest_level_gives_the_baseline_answer() {
         let xs: Vec<f32> = (0..1000).map(|i| (i as f32 * 0.37).sin()).collect();
         assert_eq!(widest(LargestSquare(&xs)), LargestSquare(&xs).run());
+    }
+
+    #[test]
+    fn exp_is_within_two_ulp_of_the_c_library() {
+        let mut worst = 0.0f64;
+        let mut x = -708.0;
+        while x <= 709.0 {
+            let (ours, libm) = (exp(x), x.exp());
+            worst = worst.max(((ours - libm) / libm).abs());
+            x += 0.000_731;
+        }
+        for x in [0.0, -0.0, 1e-300, -1e-300, 0.5, -0.5, -10.0, 1.0, -1.0] {
+            let (ours, libm) = (exp(x), x.exp());
+            worst = worst.max(((ours - libm) / libm).abs());
+        }
+        assert!(
+            worst <= 2.0 * f64::EPSILON,
+            "worst relative error {worst:e}"
+        );
+        assert_eq!(exp(0.0), 1.0);
+        assert_eq!(exp(-1e6), exp(-708.0));
+        assert!(exp(-1e6) > 0.0 && exp(-1e6) < 1e-307);
+        assert!(exp(f64::NAN).is_nan());
     }
 }

@@ -211,17 +211,89 @@ pub fn shading_coefficients(image: &[f32]) -> Vec<f64> {
         0.0
     }
     .max(1e-6);
-    image
-        .iter()
-        .map(|&x| {
-            let x = if x.is_finite() {
-                f64::from(x).max(0.0)
-            } else {
-                0.0
-            };
-            2.0 / (1.0 + (-x / p).exp()) - 1.0
-        })
-        .collect()
+    crate::simd::widest(Shading { image, p })
+}
+
+/// [`shading_coefficients`] once `p` is known, vectorised.
+struct Shading<'a> {
+    image: &'a [f32],
+    p: f64,
+}
+
+impl crate::simd::Kernel for Shading<'_> {
+    type Output = Vec<f64>;
+    #[inline(always)]
+    fn run(self) -> Vec<f64> {
+        let p = self.p;
+        self.image
+            .iter()
+            .map(|&x| {
+                let x = f64::from(finite_or_dark(x)).max(0.0);
+                2.0 / (1.0 + crate::simd::exp(-x / p)) - 1.0
+            })
+            .collect()
+    }
+}
+
+/// A pixel's value, 0 (dark) where it is not finite.
+#[inline(always)]
+fn finite_or_dark(x: f32) -> f32 {
+    if x.is_finite() { x } else { 0.0 }
+}
+
+/// The paper's edge weights from a registered image, vectorised: `w_ij = 2 λ_img max(min(q_i,
+/// q_j) e^(−c |x_i − x_j|), floor)` to the east and south neighbours (0 on the last column and
+/// row).
+struct ImageWeights<'a> {
+    rows: usize,
+    cols: usize,
+    image: &'a [f32],
+    q: &'a [f64],
+    scale: f64,
+    contrast: f64,
+    floor: f64,
+    east: &'a mut [f64],
+    south: &'a mut [f64],
+}
+
+impl crate::simd::Kernel for ImageWeights<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        let ImageWeights {
+            rows,
+            cols,
+            image,
+            q,
+            scale,
+            contrast,
+            floor,
+            east,
+            south,
+        } = self;
+        let x: Vec<f64> = image
+            .iter()
+            .map(|&v| f64::from(finite_or_dark(v)))
+            .collect();
+        let w = |qi: f64, qj: f64, xi: f64, xj: f64| {
+            scale * (qi.min(qj) * crate::simd::exp(-contrast * (xi - xj).abs())).max(floor)
+        };
+        for r in 0..rows {
+            let at = r * cols;
+            let (xr, qr) = (&x[at..at + cols], &q[at..at + cols]);
+            let er = &mut east[at..at + cols - 1];
+            for (c, e) in er.iter_mut().enumerate() {
+                *e = w(qr[c], qr[c + 1], xr[c], xr[c + 1]);
+            }
+            if r + 1 < rows {
+                let (xs, qs) = (&x[at + cols..at + 2 * cols], &q[at + cols..at + 2 * cols]);
+                let sr = &mut south[at..at + cols];
+                for (c, s) in sr.iter_mut().enumerate() {
+                    *s = w(qr[c], qs[c], xr[c], xs[c]);
+                }
+            }
+        }
+    }
 }
 
 impl MrfSystem {
@@ -273,29 +345,21 @@ impl MrfSystem {
                     }
                 }
             }
-            Some(img) => {
+            Some(img) if n > 0 => {
                 let q = shading_coefficients(img);
-                let x = |i: usize| {
-                    img.get(i)
-                        .map_or(0.0, |v| if v.is_finite() { f64::from(*v) } else { 0.0 })
-                };
-                let qv = |i: usize| q.get(i).copied().unwrap_or(0.0);
-                let w = |i: usize, j: usize| {
-                    let raw = qv(i).min(qv(j)) * (-params.contrast * (x(i) - x(j)).abs()).exp();
-                    scale * raw.max(params.weight_floor)
-                };
-                for r in 0..rows {
-                    for c in 0..cols {
-                        let i = r * cols + c;
-                        if c + 1 < cols {
-                            weight_east[i] = w(i, i + 1);
-                        }
-                        if r + 1 < rows {
-                            weight_south[i] = w(i, i + cols);
-                        }
-                    }
-                }
+                crate::simd::widest(ImageWeights {
+                    rows,
+                    cols,
+                    image: img,
+                    q: &q,
+                    scale,
+                    contrast: params.contrast,
+                    floor: params.weight_floor,
+                    east: &mut weight_east,
+                    south: &mut weight_south,
+                });
             }
+            Some(_) => {}
         }
         Ok(MrfSystem {
             rows,
@@ -649,5 +713,69 @@ pub(crate) mod test_support {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The paper's weights, written out with the C library's `exp`, one edge at a time.
+    fn reference(img: &[f32], rows: usize, cols: usize, params: &PaperParams) -> Vec<[f64; 2]> {
+        let x = |i: usize| {
+            let v = img[i];
+            if v.is_finite() { f64::from(v) } else { 0.0 }
+        };
+        let finite: Vec<f32> = img.iter().copied().filter(|v| v.is_finite()).collect();
+        let mut sorted = finite.clone();
+        sorted.sort_by(f32::total_cmp);
+        let p = f64::from(sorted[(finite.len() as f64 * 0.05) as usize]).max(1e-6);
+        let q = |i: usize| 2.0 / (1.0 + (-x(i).max(0.0) / p).exp()) - 1.0;
+        let w = |i: usize, j: usize| {
+            let raw = q(i).min(q(j)) * (-params.contrast * (x(i) - x(j)).abs()).exp();
+            2.0 * params.image_weight * raw.max(params.weight_floor)
+        };
+        (0..rows * cols)
+            .map(|i| {
+                let (r, c) = (i / cols, i % cols);
+                [
+                    if c + 1 < cols { w(i, i + 1) } else { 0.0 },
+                    if r + 1 < rows { w(i, i + cols) } else { 0.0 },
+                ]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_vectorised_edge_weights_are_the_papers() {
+        let (rows, cols) = (37, 53);
+        let mut state = 7u64;
+        let mut img: Vec<f32> = (0..rows * cols)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                (state >> 40) as f32 / (1u64 << 24) as f32
+            })
+            .collect();
+        img[5] = f32::NAN;
+        img[100] = f32::INFINITY;
+        img[200] = -0.25;
+        let params = PaperParams::default();
+        let readings = [Reading {
+            row: 3,
+            col: 4,
+            elevation_m: 1.0,
+        }];
+        let system = MrfSystem::paper(rows, cols, &readings, Some(&img), &params).unwrap();
+        for (i, want) in reference(&img, rows, cols, &params).iter().enumerate() {
+            let got = [system.weight_east()[i], system.weight_south()[i]];
+            // Equal to rounding: exp is within 2 ulp, and q = 2 / (1 + e^(-x/p)) - 1 cancels
+            // where x / p is small, which scales its relative error up by about p / x.
+            for (g, w) in got.iter().zip(want) {
+                assert!(
+                    (g - w).abs() <= 1e-13 * w.abs(),
+                    "cell {i}: {g} against {w}"
+                );
+            }
+        }
     }
 }
