@@ -8,16 +8,6 @@
 //! heap and to keep freed heap memory for reuse, so the process's memory settles at its peak
 //! working set rather than rising and falling with each assessment; it also pads the top of
 //! each heap so that a worker thread's arena keeps its sub-heaps ([`TOP_PAD_BYTES`]).
-//!
-//! Kept memory is per malloc arena, and glibc gives threads arenas of their own (up to eight
-//! per core), so a process that keeps what it frees holds the high-water mark of each arena.
-//! The service's short-lived worker threads (the assessment's bands, the first regional solve)
-//! each picked up whichever arena was free, and the resident set rose in steps over a
-//! descent, each time a new arena reached its own peak: `pinpointd --demo`, 45 s, 175 MB at
-//! 4 s and 192 MB at 32 s. [`keep_freed_memory`] therefore also caps the arenas at one per
-//! core ([`arena_limit`]), so that freed memory is shared between threads: in the same run
-//! 150 MB at 4 s and 159 MB from 32 s on.
-//!
 //! Binaries call it once, first thing; it is process-wide, so a library never calls it on its
 //! own.
 
@@ -35,18 +25,13 @@ pub const KEEP_FREE_BYTES: usize = 1 << 30;
 /// 5000 faults, 20 MB, a fusion at 512²).
 pub const TOP_PAD_BYTES: usize = 64 << 20;
 
-/// malloc arenas allowed: one per core this process may use (at least 1).
-pub fn arena_limit() -> usize {
-    std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-}
-
 /// Applies the policy above (glibc on Linux; elsewhere it does nothing). Returns whether the
 /// allocator took every setting.
 pub fn keep_freed_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         #[allow(unsafe_code)]
-        // SAFETY: `mallopt` only changes four of malloc's tuning parameters; it takes plain
+        // SAFETY: `mallopt` only changes three of malloc's tuning parameters; it takes plain
         // integers, touches no memory of ours, and is safe to call at any time.
         let ok = unsafe {
             libc::mallopt(
@@ -55,10 +40,6 @@ pub fn keep_freed_memory() -> bool {
             ) == 1
                 && libc::mallopt(libc::M_TRIM_THRESHOLD, KEEP_FREE_BYTES as libc::c_int) == 1
                 && libc::mallopt(libc::M_TOP_PAD, TOP_PAD_BYTES as libc::c_int) == 1
-                && libc::mallopt(
-                    libc::M_ARENA_MAX,
-                    arena_limit().min(libc::c_int::MAX as usize) as libc::c_int,
-                ) == 1
         };
         ok
     }
