@@ -25,6 +25,9 @@ pub const KEEP_FREE_BYTES: usize = 1 << 30;
 /// 5000 faults, 20 MB, a fusion at 512²).
 pub const TOP_PAD_BYTES: usize = 64 << 20;
 
+/// Set once [`keep_freed_memory`] has applied the policy.
+static POLICY_APPLIED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 /// Applies the policy above (glibc on Linux; elsewhere it does nothing). Returns whether the
 /// allocator took every setting.
 pub fn keep_freed_memory() -> bool {
@@ -41,6 +44,7 @@ pub fn keep_freed_memory() -> bool {
                 && libc::mallopt(libc::M_TRIM_THRESHOLD, KEEP_FREE_BYTES as libc::c_int) == 1
                 && libc::mallopt(libc::M_TOP_PAD, TOP_PAD_BYTES as libc::c_int) == 1
         };
+        POLICY_APPLIED.fetch_or(ok, std::sync::atomic::Ordering::Relaxed);
         ok
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
@@ -49,11 +53,80 @@ pub fn keep_freed_memory() -> bool {
     }
 }
 
+/// Touches `bytes` of the calling thread's malloc arena and frees them again, so that the
+/// thread's first large allocations find their pages already mapped. Under
+/// [`keep_freed_memory`]'s policy freed heap memory stays with its arena, so this moves the
+/// page faults of a worker's first job (the kernel clearing each 4 KiB page, some 2-3 us each
+/// on a virtual machine) to the worker's start: pinpointd's fusion worker does it before its
+/// first fusion, which otherwise faulted ~75 MB in (19k faults) on the frame -> site path.
+/// Without that policy it would cost the time and gain nothing (malloc returns the memory),
+/// so it does nothing unless [`keep_freed_memory`] has applied it.
+pub fn prefault_heap(bytes: usize) {
+    if !POLICY_APPLIED.load(std::sync::atomic::Ordering::Relaxed) {
+        return;
+    }
+    // Blocks below the mmap threshold, so that they come from the arena's heap.
+    let block = (HEAP_BLOCK_LIMIT_BYTES / 2).max(1);
+    let mut held: Vec<Vec<u8>> = Vec::with_capacity(bytes / block + 1);
+    let mut left = bytes;
+    while left > 0 {
+        let n = left.min(block);
+        held.push(std::hint::black_box(vec![1u8; n]));
+        left -= n;
+    }
+    drop(std::hint::black_box(held));
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     fn glibc_takes_the_settings() {
         assert!(super::keep_freed_memory());
+    }
+
+    /// Minor page faults of the calling thread so far (`/proc/thread-self/stat`, field 10).
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    fn own_minor_faults() -> u64 {
+        let stat = std::fs::read_to_string("/proc/thread-self/stat").unwrap_or_default();
+        let after_name = stat.rfind(')').map_or("", |i| &stat[i + 2..]);
+        after_name
+            .split(' ')
+            .nth(7)
+            .and_then(|f| f.parse().ok())
+            .unwrap_or(0)
+    }
+
+    #[test]
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    fn a_prefaulted_arena_serves_the_next_allocations_without_faults() {
+        assert!(super::keep_freed_memory());
+        // Two threads alive together, so that neither takes over the other's arena; each
+        // counts its faults while it writes 256 MB (more than any other test keeps, so that
+        // an arena handed down from an ended thread is not already faulted in either).
+        const WORK: usize = 256 << 20;
+        let barrier = std::sync::Arc::new(std::sync::Barrier::new(2));
+        let faults_of_work = |prefault: usize| {
+            let barrier = barrier.clone();
+            std::thread::spawn(move || {
+                super::prefault_heap(prefault);
+                let before = own_minor_faults();
+                let blocks: Vec<Vec<u8>> = (0..WORK >> 24)
+                    .map(|i| std::hint::black_box(vec![i as u8 + 1; 1 << 24]))
+                    .collect();
+                let faults = own_minor_faults() - before;
+                drop(std::hint::black_box(blocks));
+                barrier.wait();
+                faults
+            })
+        };
+        let (cold, warm) = (faults_of_work(0), faults_of_work(WORK + (16 << 20)));
+        let (cold, warm) = (cold.join().unwrap(), warm.join().unwrap());
+        // 256 MB is 65536 pages of 4 KiB.
+        assert!(cold > 30_000, "without prefaulting: {cold} faults");
+        assert!(
+            warm < cold / 10,
+            "after prefaulting: {warm} faults (cold {cold})"
+        );
     }
 }

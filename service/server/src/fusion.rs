@@ -31,6 +31,11 @@ use pinpoint_core::terrain::rolling::{FusedDem, FusionInputs, RollingError};
 /// (the estimator and ingest take a few percent of one); the layers are the same bit for bit.
 pub const HAZARD_THREADS: usize = 2;
 
+/// Heap the fusion worker faults in when it starts (`pinpoint_core::memory::prefault_heap`):
+/// about what its first 512² fusion and assessment touch. Without it that first fusion, on the
+/// frame -> site path, page-faulted ~75 MB in.
+pub const PREFAULT_BYTES: usize = 96 << 20;
+
 #[derive(Debug, Clone)]
 pub struct HazardJob {
     pub lander: LanderModel,
@@ -120,6 +125,23 @@ pub struct FusionOutcome {
     pub hazard: Option<HazardOutcome>,
 }
 
+/// Keeps the first regional solve's outcome (to go back with the next fusion's) and its map.
+fn take_first(
+    joined: std::thread::Result<(RegionalOutcome, Option<FusedDem>)>,
+    carried: &mut Option<RegionalOutcome>,
+    regional_map: &mut Option<FusedDem>,
+) {
+    match joined {
+        Ok((outcome, map)) => {
+            *carried = Some(outcome);
+            *regional_map = map;
+        }
+        // A panic in the solver: the window's outcome still goes back, and the next regional
+        // turn tries again.
+        Err(_) => tracing::error!("the first regional map solve panicked"),
+    }
+}
+
 /// The running worker thread.
 #[derive(Debug)]
 pub struct FusionWorker {
@@ -136,6 +158,7 @@ impl FusionWorker {
             .name("dem-fusion".into())
             .spawn(move || {
                 crate::threads::set_own_background(crate::threads::Background::Fusion);
+                pinpoint_core::memory::prefault_heap(PREFAULT_BYTES);
                 // The newest regional map, kept for the egress of later fusions, and the
                 // outcome of a regional solve not yet handed back.
                 let mut regional_map: Option<FusedDem> = None;
@@ -152,67 +175,87 @@ impl FusionWorker {
                             solve_time: start.elapsed(),
                         }
                     };
-                    // The regional map is solved after the window's sites are sent (they use the
-                    // one before), so that it never delays them; only the very first one is
-                    // needed by the first sites, and it is solved beside the window's, on a
-                    // second thread (the other core is mostly idle). Its outcome goes back with
-                    // the next fusion's.
-                    let (mut regional, mut later) = (carried.take(), None);
                     let timed_window = |window: &FusionInputs| {
                         let start = Instant::now();
                         let result = window.solve();
                         (result, start.elapsed())
                     };
-                    let (result, solve_time) = match job.regional {
-                        Some(inputs) if regional_map.is_none() => {
-                            let (first, window) = std::thread::scope(|scope| {
-                                let first = scope.spawn(|| {
-                                    let mut map = None;
-                                    let outcome = solve_regional(inputs, &mut map);
-                                    (outcome, map)
-                                });
-                                let window = timed_window(&job.window);
-                                (first.join(), window)
-                            });
-                            match first {
-                                Ok((outcome, map)) => {
-                                    regional = Some(outcome);
-                                    regional_map = map;
+                    let assess =
+                        |result: &Result<FusedDem, RollingError>,
+                         regional_map: Option<&FusedDem>| {
+                            match (&hazard, result) {
+                                (Some(job), Ok(fused)) => {
+                                    let start = Instant::now();
+                                    let result = job.run(fused, regional_map);
+                                    Some(HazardOutcome {
+                                        result,
+                                        time: start.elapsed(),
+                                        t_ns: fused.t_ns,
+                                    })
                                 }
-                                // A panic in the solver: the window's outcome still goes back,
-                                // and the next regional turn tries again.
-                                Err(_) => tracing::error!("the first regional map solve panicked"),
+                                _ => None,
                             }
-                            window
-                        }
-                        other => {
-                            later = other;
-                            timed_window(&job.window)
-                        }
-                    };
-                    let hazard = match (&hazard, &result) {
-                        (Some(job), Ok(fused)) => {
-                            let start = Instant::now();
-                            let result = job.run(fused, regional_map.as_ref());
-                            Some(HazardOutcome {
+                        };
+                    // The regional map is solved after the window's sites are sent (they use the
+                    // one before), so that it never delays them. The very first one is solved
+                    // beside the window's, on a second thread (the other core is mostly idle);
+                    // the sites wait for it only when their egress needs it (the window too
+                    // small for the drive, see `HazardJob::needs_regional_map`). A regional
+                    // outcome goes back with the fusion after it is done.
+                    let regional = carried.take();
+                    let sent = match job.regional {
+                        Some(inputs) if regional_map.is_none() => std::thread::scope(|scope| {
+                            let first = scope.spawn(|| {
+                                let mut map = None;
+                                let outcome = solve_regional(inputs, &mut map);
+                                (outcome, map)
+                            });
+                            let (result, solve_time) = timed_window(&job.window);
+                            let needs_first = match (&hazard, &result) {
+                                (Some(h), Ok(fused)) => h.needs_regional_map(fused),
+                                _ => false,
+                            };
+                            let pending = if needs_first {
+                                take_first(first.join(), &mut carried, &mut regional_map);
+                                None
+                            } else {
+                                Some(first)
+                            };
+                            let hazard = assess(&result, regional_map.as_ref());
+                            let outcome = FusionOutcome {
                                 result,
-                                time: start.elapsed(),
-                                t_ns: fused.t_ns,
-                            })
+                                regional: if pending.is_none() {
+                                    carried.take()
+                                } else {
+                                    regional
+                                },
+                                solve_time,
+                                hazard,
+                            };
+                            let sent = result_tx.send(outcome).is_ok();
+                            if let Some(first) = pending {
+                                take_first(first.join(), &mut carried, &mut regional_map);
+                            }
+                            sent
+                        }),
+                        later => {
+                            let (result, solve_time) = timed_window(&job.window);
+                            let hazard = assess(&result, regional_map.as_ref());
+                            let outcome = FusionOutcome {
+                                result,
+                                regional,
+                                solve_time,
+                                hazard,
+                            };
+                            let sent = result_tx.send(outcome).is_ok();
+                            if sent && let Some(inputs) = later {
+                                carried = Some(solve_regional(inputs, &mut regional_map));
+                            }
+                            sent
                         }
-                        _ => None,
                     };
-                    let outcome = FusionOutcome {
-                        result,
-                        regional,
-                        solve_time,
-                        hazard,
-                    };
-                    if result_tx.send(outcome).is_err() {
+                    if !sent {
                         break;
-                    }
-                    if let Some(inputs) = later {
-                        carried = Some(solve_regional(inputs, &mut regional_map));
                     }
                 }
             })?;

@@ -102,6 +102,23 @@ impl TerrainStage {
         } else {
             None
         };
+        let hazard_job = config.hazard.enabled.then(|| HazardJob {
+            lander: config.hazard.lander.clone(),
+            rover: config.hazard.rover.clone(),
+            top_k: config.hazard.top_k,
+            egress_m: config.hazard.egress_m,
+            sun: config.hazard.sun(&config.state),
+        });
+        // Started now rather than at the first fusion, so that its start (and its heap's
+        // page faults, `fusion::PREFAULT_BYTES`) is not on the first fusion's frame -> site.
+        // If it cannot start, the first dispatch tries again and reports why.
+        let worker = match FusionWorker::start(hazard_job.clone()) {
+            Ok(w) => Some(w),
+            Err(e) => {
+                tracing::warn!("cannot start the fusion thread yet: {e}");
+                None
+            }
+        };
         Ok(TerrainStage {
             dem,
             regional,
@@ -117,18 +134,12 @@ impl TerrainStage {
             mission_period_ns: (config.dem.fusion_clock == FusionClock::Mission)
                 .then(|| ((config.dem.fusion_period_s * 1e9) as u64).max(1)),
             mission_slot: None,
-            worker: None,
+            worker,
             in_flight: false,
             last_dispatch: None,
             fused: None,
             last_fusion_error: None,
-            hazard_job: config.hazard.enabled.then(|| HazardJob {
-                lander: config.hazard.lander.clone(),
-                rover: config.hazard.rover.clone(),
-                top_k: config.hazard.top_k,
-                egress_m: config.hazard.egress_m,
-                sun: config.hazard.sun(&config.state),
-            }),
+            hazard_job,
             hazard: Err(Unavailable::new(if config.hazard.enabled {
                 "no DEM has been fused yet"
             } else {

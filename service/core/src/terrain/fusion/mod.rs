@@ -202,16 +202,42 @@ fn accumulate(
 /// of the image, floored at 1e-6 so that a mostly black image still gives finite `q` (0 for a
 /// black pixel). Non-finite pixels count as black.
 pub fn shading_coefficients(image: &[f32]) -> Vec<f64> {
-    let mut finite: Vec<f32> = image.iter().copied().filter(|v| v.is_finite()).collect();
-    let at = ((finite.len() as f64) * 0.05) as usize;
-    // The value a full sort would put at `at` (a selection: O(n)).
-    let p = if at < finite.len() {
-        f64::from(*finite.select_nth_unstable_by(at, f32::total_cmp).1)
-    } else {
-        0.0
-    }
-    .max(1e-6);
+    let finite = image.iter().filter(|v| v.is_finite()).count();
+    let at = ((finite as f64) * 0.05) as usize;
+    let p = nth_finite(image, at).map_or(0.0, f64::from).max(1e-6);
     crate::simd::widest(Shading { image, p })
+}
+
+/// The value a full sort (`f32::total_cmp`) of the finite values of `values` would put at
+/// `rank`, or `None` when there are not that many. A radix selection: a histogram of the top 16
+/// bits of each value's order-preserving key finds the bucket that holds the rank, and only
+/// that bucket's values are then selected among (the quantile of a 512² image in about a
+/// tenth of the time of copying and selecting it all).
+fn nth_finite(values: &[f32], rank: usize) -> Option<f32> {
+    // Keys that order as the floats do: negative floats' bits inverted, positive ones' sign set.
+    let key = |v: f32| {
+        let b = v.to_bits();
+        if b >> 31 == 1 { !b } else { b | 1 << 31 }
+    };
+    let mut histogram = vec![0usize; 1 << 16];
+    for &v in values.iter().filter(|v| v.is_finite()) {
+        if let Some(h) = histogram.get_mut((key(v) >> 16) as usize) {
+            *h += 1;
+        }
+    }
+    let mut below = 0usize;
+    let (bucket, _) = histogram.iter().enumerate().find(|&(_, &n)| {
+        below += n;
+        below > rank
+    })?;
+    let first = below - histogram.get(bucket).copied().unwrap_or(0);
+    let mut inside: Vec<f32> = values
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite() && (key(*v) >> 16) as usize == bucket)
+        .collect();
+    let (_, v, _) = inside.select_nth_unstable_by(rank - first, f32::total_cmp);
+    Some(*v)
 }
 
 /// [`shading_coefficients`] once `p` is known, vectorised.
@@ -744,6 +770,37 @@ mod tests {
                 ]
             })
             .collect()
+    }
+
+    #[test]
+    fn the_radix_selection_gives_the_sorted_value() {
+        let mut state = 99u64;
+        let mut values: Vec<f32> = (0..5000)
+            .map(|i| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                let u = (state >> 40) as f32 / (1u64 << 24) as f32;
+                // Clusters of equal values, negatives, a wide range and non-finite ones.
+                match i % 7 {
+                    0 => 0.25,
+                    1 => -u * 3.0,
+                    2 => u * 1e-30,
+                    3 => u * 1e20,
+                    _ => u,
+                }
+            })
+            .collect();
+        values.extend([f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0, 0.0]);
+        let mut sorted: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
+        sorted.sort_by(f32::total_cmp);
+        for rank in (0..sorted.len()).step_by(37).chain([sorted.len() - 1]) {
+            assert_eq!(
+                nth_finite(&values, rank).map(f32::to_bits),
+                Some(sorted[rank].to_bits()),
+                "rank {rank}"
+            );
+        }
+        assert_eq!(nth_finite(&values, sorted.len()), None);
+        assert_eq!(nth_finite(&[f32::NAN], 0), None);
     }
 
     #[test]
