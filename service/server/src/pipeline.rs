@@ -215,6 +215,12 @@ struct TerrainMsg {
     accepted_at: Instant,
 }
 
+/// Heap the terrain thread faults in when it starts (`pinpoint_core::memory::prefault_heap`):
+/// about what its first frames touch, the window rebuilt at the first pose's zoom level and the
+/// first fusion's inputs. Without it the first LIDAR frame took some 20 ms (its page faults),
+/// and the first fusion fused data that much older.
+const TERRAIN_PREFAULT_BYTES: usize = 48 << 20;
+
 /// Frames the terrain thread's inbox holds. With the wall fusion clock a frame that finds it
 /// full is dropped and counted (`DemStats::terrain_frames_dropped`); with the mission clock the
 /// pipeline thread waits, so that the maps stay a function of the frames.
@@ -320,6 +326,7 @@ impl Pipeline {
                 .name("terrain".into())
                 .spawn(move || {
                     crate::threads::set_own_background(crate::threads::Background::Terrain);
+                    pinpoint_core::memory::prefault_heap(TERRAIN_PREFAULT_BYTES);
                     run_terrain(terrain, terrain_rx, &shared)
                 })?
         };
