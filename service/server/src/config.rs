@@ -65,7 +65,7 @@ pub struct PipelineConfig {
     /// Keep every CPU out of its idle state while pinpointd runs (one SCHED_IDLE spinner per
     /// CPU; see `threads::KeepAwake`), so that a woken ingest or pipeline thread runs at once.
     /// On a virtual machine a halted vCPU takes 30-300 us to wake; the price is that the CPUs
-    /// never sleep (power). `false` lets idle CPUs sleep.
+    /// never sleep (power). `false` lets idle CPUs sleep. Under a CPU quota no spinner starts.
     pub keep_cores_awake: bool,
     /// Per-stage deadlines (`[pipeline.deadlines]`): a stage that takes longer is counted in
     /// `pinpoint_stage_deadline_misses_total` and logged (at most once a second per stage);

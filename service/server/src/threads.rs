@@ -153,6 +153,16 @@ impl KeepAwake {
     pub fn start() -> KeepAwake {
         use std::sync::atomic::{AtomicBool, Ordering};
         let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let cgroups = std::fs::read_to_string("/proc/self/cgroup").unwrap_or_default();
+        if let Some(limit) = cpu_quota(&cgroups, |p| std::fs::read_to_string(p).ok()) {
+            // The spinners' time counts against a CPU quota like any other, so they would get
+            // the whole group throttled.
+            tracing::info!("cores not kept awake: the process runs under a CPU quota ({limit})");
+            return KeepAwake {
+                stop,
+                spinners: Vec::new(),
+            };
+        }
         let cpus: Vec<usize> = match rustix::thread::sched_getaffinity(None) {
             Ok(set) => (0..rustix::thread::CpuSet::MAX_CPU)
                 .filter(|&c| set.is_set(c))
@@ -197,6 +207,46 @@ impl Drop for KeepAwake {
             let _ = s.join();
         }
     }
+}
+
+/// The CPU bandwidth limit over this process's cgroup or one of its ancestors, if any:
+/// `cgroups` is `/proc/self/cgroup`, `read` reads a file. cgroup v2 (`cpu.max` other than
+/// `max ...`) and v1 (`cpu.cfs_quota_us` other than -1), under the usual `/sys/fs/cgroup`
+/// mounts. Names the file and its value.
+fn cpu_quota(cgroups: &str, read: impl Fn(&std::path::Path) -> Option<String>) -> Option<String> {
+    let root = std::path::Path::new("/sys/fs/cgroup");
+    for line in cgroups.lines() {
+        let mut parts = line.splitn(3, ':');
+        let (Some(_), Some(controllers), Some(path)) = (parts.next(), parts.next(), parts.next())
+        else {
+            continue;
+        };
+        let (base, file) = if controllers.is_empty() {
+            (root.to_path_buf(), "cpu.max")
+        } else if controllers.split(',').any(|c| c == "cpu") {
+            (root.join(controllers), "cpu.cfs_quota_us")
+        } else {
+            continue;
+        };
+        let mut dir = base.join(path.trim_start_matches('/'));
+        loop {
+            let at = dir.join(file);
+            if let Some(value) = read(&at) {
+                let value = value.trim();
+                let limited = match file {
+                    "cpu.max" => value.split_whitespace().next().is_some_and(|q| q != "max"),
+                    _ => value.parse::<i64>().is_ok_and(|q| q >= 0),
+                };
+                if limited {
+                    return Some(format!("{} = {value}", at.display()));
+                }
+            }
+            if dir == base || !dir.pop() {
+                break;
+            }
+        }
+    }
+    None
 }
 
 /// Pins the calling thread to `cpu` and makes it SCHED_IDLE.
@@ -263,9 +313,15 @@ mod tests {
 
     #[test]
     fn kept_awake_cores_spin_only_at_idle_priority_and_stop_on_drop() {
-        let cpus = rustix::thread::sched_getaffinity(None).unwrap().count() as usize;
+        let own = std::fs::read_to_string("/proc/self/cgroup").unwrap_or_default();
+        let quota = cpu_quota(&own, |p| std::fs::read_to_string(p).ok());
+        // Under a CPU quota none start (their time would count against it).
+        let cpus = match quota {
+            Some(_) => 0,
+            None => rustix::thread::sched_getaffinity(None).unwrap().count() as usize,
+        };
         let awake = KeepAwake::start();
-        assert_eq!(awake.spinners(), cpus);
+        assert_eq!(awake.spinners(), cpus, "quota: {quota:?}");
         // Each spinner is SCHED_IDLE and pinned to one CPU: read back from /proc.
         std::thread::sleep(std::time::Duration::from_millis(50));
         let tids: Vec<i32> = std::fs::read_dir("/proc/self/task")
@@ -300,5 +356,47 @@ mod tests {
             .filter(|c| c.starts_with("keep-awake-"))
             .count();
         assert_eq!(left, 0);
+    }
+
+    #[test]
+    fn a_cpu_quota_over_the_process_is_found_in_either_cgroup_version() {
+        use std::collections::HashMap;
+        let files = |entries: &[(&str, &str)]| {
+            let map: HashMap<String, String> = entries
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect();
+            move |p: &std::path::Path| map.get(p.to_str()?).cloned()
+        };
+        // v2, limited on an ancestor.
+        let v2 = "0::/a/b\n";
+        let limited = files(&[
+            ("/sys/fs/cgroup/a/b/cpu.max", "max 100000\n"),
+            ("/sys/fs/cgroup/a/cpu.max", "150000 100000\n"),
+        ]);
+        let found = cpu_quota(v2, limited).unwrap();
+        assert!(
+            found.contains("/sys/fs/cgroup/a/cpu.max = 150000"),
+            "{found}"
+        );
+        assert_eq!(
+            cpu_quota(v2, files(&[("/sys/fs/cgroup/a/b/cpu.max", "max 100000")])),
+            None
+        );
+        // v1, with the controllers mounted together.
+        let v1 = "4:memory:/x\n2:cpu,cpuacct:/x/y\n";
+        let found = cpu_quota(
+            v1,
+            files(&[("/sys/fs/cgroup/cpu,cpuacct/x/y/cpu.cfs_quota_us", "50000")]),
+        )
+        .unwrap();
+        assert!(found.ends_with("= 50000"), "{found}");
+        assert_eq!(
+            cpu_quota(
+                v1,
+                files(&[("/sys/fs/cgroup/cpu,cpuacct/x/y/cpu.cfs_quota_us", "-1")])
+            ),
+            None
+        );
     }
 }
