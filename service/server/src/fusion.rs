@@ -203,59 +203,45 @@ impl FusionWorker {
                     // small for the drive, see `HazardJob::needs_regional_map`). A regional
                     // outcome goes back with the fusion after it is done.
                     let regional = carried.take();
-                    let sent = match job.regional {
-                        Some(inputs) if regional_map.is_none() => std::thread::scope(|scope| {
-                            let first = scope.spawn(|| {
+                    let mut later = None;
+                    let sent = std::thread::scope(|scope| {
+                        let mut first = match job.regional {
+                            Some(inputs) if regional_map.is_none() => Some(scope.spawn(|| {
                                 let mut map = None;
                                 let outcome = solve_regional(inputs, &mut map);
                                 (outcome, map)
-                            });
-                            let (result, solve_time) = timed_window(&job.window);
-                            let needs_first = match (&hazard, &result) {
-                                (Some(h), Ok(fused)) => h.needs_regional_map(fused),
-                                _ => false,
-                            };
-                            let pending = if needs_first {
-                                take_first(first.join(), &mut carried, &mut regional_map);
+                            })),
+                            other => {
+                                later = other;
                                 None
-                            } else {
-                                Some(first)
-                            };
-                            let hazard = assess(&result, regional_map.as_ref());
-                            let outcome = FusionOutcome {
-                                result,
-                                regional: if pending.is_none() {
-                                    carried.take()
-                                } else {
-                                    regional
-                                },
-                                solve_time,
-                                hazard,
-                            };
-                            let sent = result_tx.send(outcome).is_ok();
-                            if let Some(first) = pending {
-                                take_first(first.join(), &mut carried, &mut regional_map);
                             }
-                            sent
-                        }),
-                        later => {
-                            let (result, solve_time) = timed_window(&job.window);
-                            let hazard = assess(&result, regional_map.as_ref());
-                            let outcome = FusionOutcome {
-                                result,
-                                regional,
-                                solve_time,
-                                hazard,
-                            };
-                            let sent = result_tx.send(outcome).is_ok();
-                            if sent && let Some(inputs) = later {
-                                carried = Some(solve_regional(inputs, &mut regional_map));
-                            }
-                            sent
+                        };
+                        let (result, solve_time) = timed_window(&job.window);
+                        let needs_first = match (&hazard, &result) {
+                            (Some(h), Ok(fused)) => h.needs_regional_map(fused),
+                            _ => false,
+                        };
+                        if needs_first && let Some(f) = first.take() {
+                            take_first(f.join(), &mut carried, &mut regional_map);
                         }
-                    };
+                        let hazard = assess(&result, regional_map.as_ref());
+                        let outcome = FusionOutcome {
+                            result,
+                            regional: regional.or_else(|| carried.take()),
+                            solve_time,
+                            hazard,
+                        };
+                        let sent = result_tx.send(outcome).is_ok();
+                        if let Some(f) = first {
+                            take_first(f.join(), &mut carried, &mut regional_map);
+                        }
+                        sent
+                    });
                     if !sent {
                         break;
+                    }
+                    if let Some(inputs) = later {
+                        carried = Some(solve_regional(inputs, &mut regional_map));
                     }
                 }
             })?;

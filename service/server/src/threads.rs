@@ -154,20 +154,20 @@ impl KeepAwake {
         use std::sync::atomic::{AtomicBool, Ordering};
         let stop = std::sync::Arc::new(AtomicBool::new(false));
         let cgroups = std::fs::read_to_string("/proc/self/cgroup").unwrap_or_default();
-        if let Some(limit) = cpu_quota(&cgroups, |p| std::fs::read_to_string(p).ok()) {
+        let quota = cpu_quota(&cgroups, |p| std::fs::read_to_string(p).ok());
+        let cpus: Vec<usize> = match (quota, rustix::thread::sched_getaffinity(None)) {
             // The spinners' time counts against a CPU quota like any other, so they would get
             // the whole group throttled.
-            tracing::info!("cores not kept awake: the process runs under a CPU quota ({limit})");
-            return KeepAwake {
-                stop,
-                spinners: Vec::new(),
-            };
-        }
-        let cpus: Vec<usize> = match rustix::thread::sched_getaffinity(None) {
-            Ok(set) => (0..rustix::thread::CpuSet::MAX_CPU)
+            (Some(limit), _) => {
+                tracing::info!(
+                    "cores not kept awake: the process runs under a CPU quota ({limit})"
+                );
+                Vec::new()
+            }
+            (None, Ok(set)) => (0..rustix::thread::CpuSet::MAX_CPU)
                 .filter(|&c| set.is_set(c))
                 .collect(),
-            Err(e) => {
+            (None, Err(e)) => {
                 tracing::info!("cores not kept awake: cannot read the CPU affinity ({e})");
                 Vec::new()
             }
@@ -194,7 +194,8 @@ impl KeepAwake {
         KeepAwake { stop, spinners }
     }
 
-    /// How many spinner threads were started (one per CPU in the affinity mask).
+    /// How many spinner threads were started (one per CPU in the affinity mask; none under a
+    /// CPU quota).
     pub fn spinners(&self) -> usize {
         self.spinners.len()
     }

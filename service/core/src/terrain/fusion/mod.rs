@@ -202,18 +202,18 @@ fn accumulate(
 /// of the image, floored at 1e-6 so that a mostly black image still gives finite `q` (0 for a
 /// black pixel). Non-finite pixels count as black.
 pub fn shading_coefficients(image: &[f32]) -> Vec<f64> {
-    let finite = image.iter().filter(|v| v.is_finite()).count();
-    let at = ((finite as f64) * 0.05) as usize;
-    let p = nth_finite(image, at).map_or(0.0, f64::from).max(1e-6);
+    let p = nth_finite(image, |finite| ((finite as f64) * 0.05) as usize)
+        .map_or(0.0, f64::from)
+        .max(1e-6);
     crate::simd::widest(Shading { image, p })
 }
 
 /// The value a full sort (`f32::total_cmp`) of the finite values of `values` would put at
-/// `rank`, or `None` when there are not that many. A radix selection: a histogram of the top 16
+/// `rank(number of finite values)`, or `None` when there are not that many. A radix selection: a histogram of the top 16
 /// bits of each value's order-preserving key finds the bucket that holds the rank, and only
 /// that bucket's values are then selected among (the quantile of a 512² image in about a
 /// tenth of the time of copying and selecting it all).
-fn nth_finite(values: &[f32], rank: usize) -> Option<f32> {
+fn nth_finite(values: &[f32], rank: impl FnOnce(usize) -> usize) -> Option<f32> {
     // Keys that order as the floats do: negative floats' bits inverted, positive ones' sign set.
     let key = |v: f32| {
         let b = v.to_bits();
@@ -225,6 +225,7 @@ fn nth_finite(values: &[f32], rank: usize) -> Option<f32> {
             *h += 1;
         }
     }
+    let rank = rank(histogram.iter().sum());
     let mut below = 0usize;
     let (bucket, _) = histogram.iter().enumerate().find(|&(_, &n)| {
         below += n;
@@ -297,22 +298,22 @@ impl crate::simd::Kernel for ImageWeights<'_> {
             east,
             south,
         } = self;
-        let x: Vec<f64> = image
-            .iter()
-            .map(|&v| f64::from(finite_or_dark(v)))
-            .collect();
-        let w = |qi: f64, qj: f64, xi: f64, xj: f64| {
+        let w = |qi: f64, qj: f64, xi: f32, xj: f32| {
+            let (xi, xj) = (f64::from(finite_or_dark(xi)), f64::from(finite_or_dark(xj)));
             scale * (qi.min(qj) * crate::simd::exp(-contrast * (xi - xj).abs())).max(floor)
         };
         for r in 0..rows {
             let at = r * cols;
-            let (xr, qr) = (&x[at..at + cols], &q[at..at + cols]);
+            let (xr, qr) = (&image[at..at + cols], &q[at..at + cols]);
             let er = &mut east[at..at + cols - 1];
             for (c, e) in er.iter_mut().enumerate() {
                 *e = w(qr[c], qr[c + 1], xr[c], xr[c + 1]);
             }
             if r + 1 < rows {
-                let (xs, qs) = (&x[at + cols..at + 2 * cols], &q[at + cols..at + 2 * cols]);
+                let (xs, qs) = (
+                    &image[at + cols..at + 2 * cols],
+                    &q[at + cols..at + 2 * cols],
+                );
                 let sr = &mut south[at..at + cols];
                 for (c, s) in sr.iter_mut().enumerate() {
                     *s = w(qr[c], qs[c], xr[c], xs[c]);
@@ -794,13 +795,13 @@ mod tests {
         sorted.sort_by(f32::total_cmp);
         for rank in (0..sorted.len()).step_by(37).chain([sorted.len() - 1]) {
             assert_eq!(
-                nth_finite(&values, rank).map(f32::to_bits),
+                nth_finite(&values, |_| rank).map(f32::to_bits),
                 Some(sorted[rank].to_bits()),
                 "rank {rank}"
             );
         }
-        assert_eq!(nth_finite(&values, sorted.len()), None);
-        assert_eq!(nth_finite(&[f32::NAN], 0), None);
+        assert_eq!(nth_finite(&values, |_| sorted.len()), None);
+        assert_eq!(nth_finite(&[f32::NAN], |_| 0), None);
     }
 
     #[test]
