@@ -12,10 +12,12 @@
 //! - [`vision`]: optical flow, surface velocity and time to contact from the camera.
 //! - [`memory`]: the allocator policy binaries set for the large per-assessment buffers.
 //! - [`simd`]: the vector instructions hot kernels run with, picked at run time.
+//! - `parallel`: the thread splits the hot kernels share (crate-private).
 
 pub mod frame;
 pub mod hazard;
 pub mod memory;
+mod parallel;
 pub mod planning;
 pub mod sensor;
 pub mod simd;

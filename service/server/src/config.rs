@@ -362,6 +362,8 @@ pub struct DemConfig {
     pub fusion_clock: FusionClock,
     /// Most CG iterations of one fusion (the solve stops at a relative residual of 1e-6).
     pub fusion_max_iterations: usize,
+    /// Threads one fusion's solve uses (1 to 16; the map is the same bit for bit with any).
+    pub fusion_threads: usize,
     /// An orbital DEM (GeoTIFF, in the map frame: its georeferencing east/north in metres)
     /// used as a weak prior where it has a value; none by default.
     pub prior_geotiff: Option<std::path::PathBuf>,
@@ -468,6 +470,7 @@ impl Default for DemConfig {
             fusion_period_s: 0.5,
             fusion_clock: FusionClock::Wall,
             fusion_max_iterations: 300,
+            fusion_threads: 2,
             prior_geotiff: None,
             prior_band: 0,
             prior_weight: 0.01,
@@ -616,6 +619,12 @@ impl Config {
                 d.fusion_period_s
             ));
         }
+        if !(1..=16).contains(&d.fusion_threads) {
+            return bad(format!(
+                "dem.fusion_threads must be in [1, 16], got {}",
+                d.fusion_threads
+            ));
+        }
         if d.rows < 2 || d.cols < 2 {
             return bad(format!(
                 "dem.rows and dem.cols must be at least 2, got {} x {}",
@@ -735,6 +744,7 @@ impl Config {
                 ..defaults.params
             },
             max_iterations: d.fusion_max_iterations,
+            solver_threads: d.fusion_threads,
             prior_weight: d.prior_weight,
             ..defaults
         }
@@ -886,6 +896,8 @@ mod tests {
             "[dem]\nlidar_weight = -1.0\n",
             "[dem]\nrows = 1\n",
             "[dem]\nfusion_max_iterations = 0\n",
+            "[dem]\nfusion_threads = 0\n",
+            "[dem]\nfusion_threads = 17\n",
             "[dem]\noutlier_floor_m = 0.0\n",
             "[dem]\nprior_weight = 0.0\n",
             "[dem]\nprior_geotiff = \"/nonexistent/prior.tif\"\n",

@@ -387,65 +387,13 @@ pub fn fit_threads(
     };
     let reach = disc.reach();
     // The centres whose disc lies inside the grid (disc_on checked that some do).
-    let bands = row_bands(reach..rows - reach, threads);
+    let bands = crate::parallel::row_bands(reach..rows - reach, threads);
     let views = out.row_views(cols, &bands);
     let setup = &setup;
-    on_threads(bands.into_iter().zip(views).collect(), |(rows, out)| {
+    crate::parallel::on_threads(bands.into_iter().zip(views).collect(), |(rows, out)| {
         crate::simd::widest(FitBand { setup, rows, out })
     });
     Ok(out)
-}
-
-/// `work` on each of `items`: the first on the calling thread, the others on scoped threads
-/// of their own; the results in the order of `items`. A panic in any is resumed here.
-pub(crate) fn on_threads<I: Send, T: Send>(items: Vec<I>, work: impl Fn(I) -> T + Sync) -> Vec<T> {
-    let work = &work;
-    std::thread::scope(|scope| {
-        let mut items = items.into_iter();
-        let here = items.next();
-        let others: Vec<_> = items.map(|item| scope.spawn(move || work(item))).collect();
-        let mut results: Vec<T> = here.map(work).into_iter().collect();
-        for other in others {
-            match other.join() {
-                Ok(result) => results.push(result),
-                Err(panic) => std::panic::resume_unwind(panic),
-            }
-        }
-        results
-    })
-}
-
-/// `rows` cut into at most `threads` contiguous bands of nearly equal height (none empty).
-pub(crate) fn row_bands(
-    rows: std::ops::Range<usize>,
-    threads: usize,
-) -> Vec<std::ops::Range<usize>> {
-    let (start, len) = (rows.start, rows.len());
-    let k = threads.clamp(1, len.max(1));
-    (0..k)
-        .map(|i| start + len * i / k..start + len * (i + 1) / k)
-        .filter(|r| !r.is_empty())
-        .collect()
-}
-
-/// Splits `values` (rows of `cols`) into the rows of each of `bands` (ascending, disjoint).
-pub(crate) fn split_rows<'a, T>(
-    mut values: &'a mut [T],
-    cols: usize,
-    bands: &[std::ops::Range<usize>],
-) -> Vec<&'a mut [T]> {
-    let mut taken = 0;
-    let mut out = Vec::with_capacity(bands.len());
-    for band in bands {
-        let skip = std::mem::take(&mut values);
-        let (_, rest) =
-            skip.split_at_mut((band.start * cols).saturating_sub(taken).min(skip.len()));
-        let (mine, rest) = rest.split_at_mut((band.len() * cols).min(rest.len()));
-        out.push(mine);
-        values = rest;
-        taken = band.end * cols;
-    }
-    out
 }
 
 /// The rows of a band of a [`FootprintFit`]: each layer's slice from the band's first cell.
@@ -464,14 +412,19 @@ struct FitRows<'a> {
 
 impl FootprintFit {
     fn row_views(&mut self, cols: usize, bands: &[std::ops::Range<usize>]) -> Vec<FitRows<'_>> {
-        let mut plane = split_rows(&mut self.plane_m, cols, bands).into_iter();
-        let mut east = split_rows(&mut self.gradient_east, cols, bands).into_iter();
-        let mut north = split_rows(&mut self.gradient_north, cols, bands).into_iter();
-        let mut tilt = split_rows(&mut self.tilt_deg, cols, bands).into_iter();
-        let mut rms = split_rows(&mut self.rms_m, cols, bands).into_iter();
-        let mut max_abs = split_rows(&mut self.max_abs_residual_m, cols, bands).into_iter();
-        let mut body = split_rows(&mut self.body_max_residual_m, cols, bands).into_iter();
-        let mut curvature = split_rows(&mut self.curvature_per_m, cols, bands).into_iter();
+        let mut plane = crate::parallel::split_rows(&mut self.plane_m, cols, bands).into_iter();
+        let mut east =
+            crate::parallel::split_rows(&mut self.gradient_east, cols, bands).into_iter();
+        let mut north =
+            crate::parallel::split_rows(&mut self.gradient_north, cols, bands).into_iter();
+        let mut tilt = crate::parallel::split_rows(&mut self.tilt_deg, cols, bands).into_iter();
+        let mut rms = crate::parallel::split_rows(&mut self.rms_m, cols, bands).into_iter();
+        let mut max_abs =
+            crate::parallel::split_rows(&mut self.max_abs_residual_m, cols, bands).into_iter();
+        let mut body =
+            crate::parallel::split_rows(&mut self.body_max_residual_m, cols, bands).into_iter();
+        let mut curvature =
+            crate::parallel::split_rows(&mut self.curvature_per_m, cols, bands).into_iter();
         let mut views = Vec::with_capacity(bands.len());
         for band in bands {
             let (Some(p), Some(e), Some(nn), Some(t), Some(r), Some(m), Some(b), Some(c)) = (
@@ -1065,8 +1018,6 @@ mod tests {
             };
             assert!(bits(&one) == bits(&many), "{threads} threads");
         }
-        assert_eq!(row_bands(8..33, 3), vec![8..16, 16..24, 24..33]);
-        assert_eq!(row_bands(8..10, 5), vec![8..9, 9..10]);
     }
 
     #[test]

@@ -694,8 +694,8 @@ impl crate::simd::Kernel for VerdictKernel<'_> {
 /// `threads` threads (bands of rows; each cell's verdict is its own, so the layers are the
 /// same whatever the split).
 fn verdict(input: &VerdictInput<'_>, threads: usize) -> VerdictLayers {
-    let bands = footprint::row_bands(0..input.g.rows, threads);
-    let mut parts = footprint::on_threads(bands, |rows| {
+    let bands = crate::parallel::row_bands(0..input.g.rows, threads);
+    let mut parts = crate::parallel::on_threads(bands, |rows| {
         crate::simd::widest(VerdictKernel(input, rows))
     })
     .into_iter();

@@ -136,6 +136,9 @@ pub struct RollingDemConfig {
     pub max_iterations: usize,
     /// A cell within this many cells (east or north) of a LIDAR reading counts as seen.
     pub lidar_reach_cells: usize,
+    /// Threads a solve may use (at least 1; see `boxmg::Options::threads`). The map does not
+    /// depend on it.
+    pub solver_threads: usize,
 }
 
 impl Default for RollingDemConfig {
@@ -155,6 +158,7 @@ impl Default for RollingDemConfig {
             tolerance: 1e-6,
             max_iterations: 300,
             lidar_reach_cells: 8,
+            solver_threads: 1,
         }
     }
 }
@@ -251,6 +255,8 @@ pub struct FusionInputs {
     pub params: PaperParams,
     pub tolerance: f64,
     pub max_iterations: usize,
+    /// Threads the solve may use.
+    pub threads: usize,
     pub t_ns: u64,
     /// Ignore `previous_m` (a cold start from the paper's initialisation).
     pub cold: bool,
@@ -750,6 +756,7 @@ impl RollingDem {
             params: self.config.params,
             tolerance: self.config.tolerance,
             max_iterations: self.config.max_iterations,
+            threads: self.config.solver_threads,
             t_ns: self.newest_t_ns.unwrap_or(0),
             cold: false,
         })
@@ -1054,7 +1061,18 @@ impl FusionInputs {
                 }
             }
         }
-        let solution = boxmg::solve(&system, Some(&initial), self.tolerance, self.max_iterations)?;
+        let options = boxmg::Options {
+            threads: self.threads,
+            ..boxmg::Options::default()
+        };
+        let mut mg = boxmg::Multigrid::with_options(&system, options);
+        let solution = boxmg::solve_with(
+            &mut mg,
+            &system,
+            Some(&initial),
+            self.tolerance,
+            self.max_iterations,
+        )?;
         let elevation_m = solution
             .elevation_m
             .iter()

@@ -114,6 +114,7 @@
 
 pub use super::multigrid::Solution;
 use super::{FusionError, MrfSystem, dot};
+use crate::parallel;
 
 /// The coarsest level has at most this many cells.
 const COARSEST_CELLS: usize = 100;
@@ -139,6 +140,9 @@ pub struct Options {
     pub full_multigrid: bool,
     /// Solve the finest level's islands whole in each cycle (see `Islands`).
     pub islands: bool,
+    /// Threads the set-up and the cycle may use (at least 1). The answer does not depend on
+    /// it, bit for bit.
+    pub threads: usize,
 }
 
 impl Default for Options {
@@ -150,6 +154,7 @@ impl Default for Options {
             w_cycle: false,
             full_multigrid: true,
             islands: true,
+            threads: 1,
         }
     }
 }
@@ -303,16 +308,8 @@ trait Rows9 {
 /// The finest level: the system's 5-point stencil.
 struct FineRows<'a> {
     system: &'a MrfSystem,
-    diag: Vec<f64>,
-}
-
-impl<'a> FineRows<'a> {
-    fn new(system: &'a MrfSystem) -> Self {
-        FineRows {
-            system,
-            diag: system.diagonal(),
-        }
-    }
+    /// The system's diagonal.
+    diag: &'a [f64],
 }
 
 impl Rows9 for FineRows<'_> {
@@ -913,10 +910,9 @@ fn galerkin_scatter(a: &impl Entries, t: &Transfer) -> Stencil<f64> {
 }
 
 /// The fine level's stencil, padded.
-fn fine_stencil(system: &MrfSystem) -> Stencil<f32> {
+fn fine_stencil(system: &MrfSystem, diag: &[f64]) -> Stencil<f32> {
     let (rows, cols) = (system.rows, system.cols);
     let mut st = Stencil::<f32>::zeros(rows, cols, false);
-    let diag = system.diagonal();
     let p = pad(cols);
     for (i, d) in diag.iter().enumerate() {
         st.c[p + i] = *d as f32;
@@ -1297,6 +1293,42 @@ fn cholesky(a: &Stencil<f64>) -> Option<Vec<f64>> {
     super::dense::cholesky(m, n)
 }
 
+/// The levels below the finest, each with the transfer from it to the one above, and the
+/// coarsest operator in f64 (`None` when the finest is already the coarsest).
+fn coarse_levels(
+    system: &MrfSystem,
+    diag: &[f64],
+) -> (Vec<Level>, Vec<Transfer>, Option<Stencil<f64>>) {
+    let mut levels = Vec::new();
+    let mut transfers = Vec::new();
+    let mut current: Option<Stencil<f64>> = None;
+    loop {
+        let (rows, cols) = current
+            .as_ref()
+            .map_or((system.rows, system.cols), |s| (s.rows, s.cols));
+        if rows * cols <= COARSEST_CELLS || (rows < MIN_COARSEN && cols < MIN_COARSEN) {
+            break;
+        }
+        let (t, next) = match &current {
+            None => {
+                let fine = FineRows { system, diag };
+                let t = interpolation(&fine);
+                let next = galerkin(&fine, &t);
+                (t, next)
+            }
+            Some(a) => {
+                let t = interpolation(a);
+                let next = galerkin(a, &t);
+                (t, next)
+            }
+        };
+        levels.push(Level::new(to_f32(&next), true));
+        transfers.push(t);
+        current = Some(next);
+    }
+    (levels, transfers, current)
+}
+
 /// The BoxMG hierarchy of one system, reusable across solves of that system.
 #[derive(Debug, Clone)]
 pub struct Multigrid {
@@ -1317,33 +1349,29 @@ impl Multigrid {
     }
 
     pub fn with_options(system: &MrfSystem, options: Options) -> Multigrid {
-        let mut levels = vec![Level::new(fine_stencil(system), false)];
-        let mut transfers = Vec::new();
-        let mut current: Option<Stencil<f64>> = None;
-        loop {
-            let (rows, cols) = current
-                .as_ref()
-                .map_or((system.rows, system.cols), |s| (s.rows, s.cols));
-            if rows * cols <= COARSEST_CELLS || (rows < MIN_COARSEN && cols < MIN_COARSEN) {
-                break;
-            }
-            let (t, next) = match &current {
-                None => {
-                    let fine = FineRows::new(system);
-                    let t = interpolation(&fine);
-                    let next = galerkin(&fine, &t);
-                    (t, next)
-                }
-                Some(a) => {
-                    let t = interpolation(a);
-                    let next = galerkin(a, &t);
-                    (t, next)
-                }
-            };
-            levels.push(Level::new(to_f32(&next), true));
-            transfers.push(t);
-            current = Some(next);
-        }
+        let options = Options {
+            sweeps: options.sweeps.max(1),
+            fine_sweeps: options.fine_sweeps.max(1),
+            threads: options.threads.max(1),
+            ..options
+        };
+        let diag = system.diagonal();
+        // The finest level's line factors and islands, and the coarse levels, each need only
+        // the system: on two threads they are built side by side.
+        let ((fine, islands), (coarse, transfers, current)) = parallel::join(
+            options.threads > 1,
+            || {
+                let islands = if options.islands {
+                    Islands::find(system, &diag)
+                } else {
+                    Islands::default()
+                };
+                (Level::new(fine_stencil(system, &diag), false), islands)
+            },
+            || coarse_levels(system, &diag),
+        );
+        let mut levels = vec![fine];
+        levels.extend(coarse);
         let last_len = levels.last().map_or(0, Level::len);
         let coarsest = if last_len <= DENSE_MAX_CELLS {
             match &current {
@@ -1373,16 +1401,8 @@ impl Multigrid {
             transfers,
             coarsest,
             coarse_rhs: vec![0.0; last_len],
-            islands: if options.islands {
-                Islands::find(system)
-            } else {
-                Islands::default()
-            },
-            options: Options {
-                sweeps: options.sweeps.max(1),
-                fine_sweeps: options.fine_sweeps.max(1),
-                ..options
-            },
+            islands,
+            options,
         }
     }
 
@@ -1534,6 +1554,69 @@ const ISLAND_CONTRAST: f64 = 10.0;
 /// The largest island solved whole.
 const ISLAND_MAX_CELLS: usize = 48;
 
+/// The edges an island grows along, per cell: bit 0 east, 1 west, 2 south, 3 north (the
+/// order [`Islands::find`] visits them in). From cell `i` the edge of weight `w` to `j` is
+/// followed when it is strong (`w > 0` and at least 1 / [`ISLAND_CONTRAST`] of the stronger of
+/// the two cells' strongest edges) or when it is `j`'s strongest. Computed once per edge, so that
+/// the search itself only tests bits: most of the grid is one large component it must walk.
+fn followed_edges(rows: usize, cols: usize, east: &[f64], south: &[f64]) -> Vec<u8> {
+    let n = rows * cols;
+    if n == 0 {
+        return Vec::new();
+    }
+    let last = cols - 1;
+    // Row by row over slices, gathering (no scatter), so that the loops vectorise.
+    let mut strongest = vec![0.0f64; n];
+    for (r, s) in strongest.chunks_exact_mut(cols).enumerate() {
+        let row = r * cols..(r + 1) * cols;
+        let e = &east[row.start..row.start + last];
+        for (s, &w) in s[..last].iter_mut().zip(e) {
+            *s = s.max(w);
+        }
+        for (s, &w) in s[1..].iter_mut().zip(e) {
+            *s = s.max(w);
+        }
+        if r + 1 < rows {
+            for (s, &w) in s.iter_mut().zip(&south[row.clone()]) {
+                *s = s.max(w);
+            }
+        }
+        if r > 0 {
+            for (s, &w) in s.iter_mut().zip(&south[row.start - cols..row.start]) {
+                *s = s.max(w);
+            }
+        }
+    }
+    // Whether the edge of weight `w` between cells of strongest edges `a` and `b` is followed
+    // from the first to the second, and back.
+    let follow = |w: f64, a: f64, b: f64| {
+        let strong = w > 0.0 && w * ISLAND_CONTRAST >= a.max(b);
+        (u8::from(strong || w >= b), u8::from(strong || w >= a))
+    };
+    let mut out = vec![0u8; n];
+    for r in 0..rows {
+        let at = r * cols;
+        let (e, s) = (&east[at..at + last], &strongest[at..at + cols]);
+        let o = &mut out[at..at + cols];
+        for (c, (o, &w)) in o[..last].iter_mut().zip(e).enumerate() {
+            *o |= follow(w, s[c], s[c + 1]).0;
+        }
+        for (c, (o, &w)) in o[1..].iter_mut().zip(e).enumerate() {
+            *o |= follow(w, s[c], s[c + 1]).1 << 1;
+        }
+        if r + 1 < rows {
+            let (w, below) = (&south[at..at + cols], &strongest[at + cols..at + 2 * cols]);
+            let (here, next) = out[at..at + 2 * cols].split_at_mut(cols);
+            for c in 0..cols {
+                let (down, up) = follow(w[c], s[c], below[c]);
+                here[c] |= down << 2;
+                next[c] |= up << 3;
+            }
+        }
+    }
+    out
+}
+
 /// Small groups of cells strongly coupled to each other and weakly to everything else, with
 /// their blocks of `A` factored: on the texture's saturated patches (edge weights 0.2 inside,
 /// 2e-4 to the outside), a handful of cells with no reading hangs on edges a thousand times
@@ -1567,12 +1650,13 @@ struct Islands {
 }
 
 impl Islands {
-    fn find(system: &MrfSystem) -> Islands {
+    /// The islands of `system`, whose diagonal is `diag`.
+    fn find(system: &MrfSystem, diag: &[f64]) -> Islands {
         let (rows, cols) = (system.rows, system.cols);
         let n = rows * cols;
         let p = pad(cols);
         let (we, ws) = (&system.weight_east, &system.weight_south);
-        // The edges of cell i: (neighbour, weight).
+        // The edges of cell i: (neighbour, weight), east, west, south, north.
         let edges = |i: usize| {
             let (r, c) = (i / cols, i % cols);
             [
@@ -1584,12 +1668,7 @@ impl Islands {
             .into_iter()
             .flatten()
         };
-        let strongest: Vec<f64> = (0..n)
-            .map(|i| edges(i).map(|(_, w)| w).fold(0.0, f64::max))
-            .collect();
-        let strong = |i: usize, j: usize, w: f64| {
-            w > 0.0 && w * ISLAND_CONTRAST >= strongest[i].max(strongest[j])
-        };
+        let follow = followed_edges(rows, cols, we, ws);
         let mut islands = Islands {
             start: vec![0],
             outside_at: vec![0],
@@ -1598,12 +1677,11 @@ impl Islands {
         };
         let mut seen = vec![false; n];
         let mut component = Vec::new();
-        let diag = system.diagonal();
         for first in 0..n {
             if seen[first] {
                 continue;
             }
-            // The component of `first` over strong edges, given up once it is too large.
+            // What `first` reaches over the edges followed, given up once it is too large.
             component.clear();
             component.push(first);
             seen[first] = true;
@@ -1611,8 +1689,10 @@ impl Islands {
             while next < component.len() {
                 let i = component[next];
                 next += 1;
-                for (j, w) in edges(i) {
-                    if !seen[j] && (strong(i, j, w) || w >= strongest[j]) {
+                let out = follow[i];
+                let neighbours = [i + 1, i.wrapping_sub(1), i + cols, i.wrapping_sub(cols)];
+                for (d, j) in neighbours.into_iter().enumerate() {
+                    if out & (1 << d) != 0 && !seen[j] {
                         seen[j] = true;
                         component.push(j);
                     }
@@ -2013,6 +2093,126 @@ mod tests {
         }
     }
 
+    /// The island search's definition, edge by edge through closures: the grid is walked
+    /// from each cell not yet taken, in index order, over the edges followed from the cell
+    /// reached (east, west, south, north).
+    fn reference_islands(system: &MrfSystem) -> Vec<Vec<usize>> {
+        let (rows, cols) = (system.rows, system.cols);
+        let n = rows * cols;
+        let (we, ws) = (&system.weight_east, &system.weight_south);
+        let edges = |i: usize| {
+            let (r, c) = (i / cols, i % cols);
+            [
+                (c + 1 < cols).then(|| (i + 1, we[i])),
+                (c > 0).then(|| (i - 1, we[i.wrapping_sub(1)])),
+                (r + 1 < rows).then(|| (i + cols, ws[i])),
+                (r > 0).then(|| (i - cols, ws[i.wrapping_sub(cols)])),
+            ]
+            .into_iter()
+            .flatten()
+        };
+        let strongest: Vec<f64> = (0..n)
+            .map(|i| edges(i).map(|(_, w)| w).fold(0.0, f64::max))
+            .collect();
+        let strong = |i: usize, j: usize, w: f64| {
+            w > 0.0 && w * ISLAND_CONTRAST >= strongest[i].max(strongest[j])
+        };
+        let mut seen = vec![false; n];
+        let mut out = Vec::new();
+        for first in 0..n {
+            if seen[first] {
+                continue;
+            }
+            let mut component = vec![first];
+            seen[first] = true;
+            let mut next = 0;
+            while next < component.len() {
+                let i = component[next];
+                next += 1;
+                for (j, w) in edges(i) {
+                    if !seen[j] && (strong(i, j, w) || w >= strongest[j]) {
+                        seen[j] = true;
+                        component.push(j);
+                    }
+                }
+            }
+            if (2..=ISLAND_MAX_CELLS).contains(&component.len()) {
+                out.push(component);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_island_search_follows_its_definition() {
+        // A textured image with saturated patches of every size and dark holes.
+        for (rows, cols, seed) in [(61, 47, 3u64), (40, 90, 11), (2, 30, 5)] {
+            let mut state = seed;
+            let mut img = image(rows, cols);
+            for _ in 0..rows * cols / 30 {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let at = (state >> 33) as usize % (rows * cols);
+                let (value, size) = (if state & 1 == 0 { 1.0 } else { 0.0 }, (state >> 8) % 4);
+                for k in 0..=size as usize {
+                    if let Some(v) = img.get_mut(at + k) {
+                        *v = value;
+                    }
+                }
+            }
+            let readings = sample(rows, cols, 9, |r, c| 0.1 * r + 0.05 * c);
+            let system =
+                MrfSystem::paper(rows, cols, &readings, Some(&img), &PaperParams::default())
+                    .unwrap_or_else(|e| panic!("{e}"));
+            let islands = Islands::find(&system, &system.diagonal());
+            let found: Vec<Vec<usize>> = (0..islands.count())
+                .map(|i| {
+                    islands.cells[islands.start[i]..islands.start[i + 1]]
+                        .iter()
+                        .map(|&k| k - pad(cols))
+                        .collect()
+                })
+                .collect();
+            let expected = reference_islands(&system);
+            assert!(
+                rows < 3 || expected.len() > 2,
+                "{rows} x {cols}: too few islands to test"
+            );
+            assert_eq!(found, expected, "{rows} x {cols}");
+        }
+    }
+
+    #[test]
+    fn two_threads_give_the_same_answer_bit_for_bit() {
+        let (rows, cols) = (66, 90);
+        let readings = sample(rows, cols, 8, |r, c| {
+            50.0 + 0.3 * r - 0.2 * c + (0.2 * c).sin()
+        });
+        let img = image(rows, cols);
+        let system = MrfSystem::paper(rows, cols, &readings, Some(&img), &PaperParams::default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let solve = |threads| {
+            let options = Options {
+                threads,
+                ..Options::default()
+            };
+            let mut mg = Multigrid::with_options(&system, options);
+            solve_with(&mut mg, &system, None, 1e-9, 200).unwrap_or_else(|e| panic!("{e}"))
+        };
+        let one = solve(1);
+        assert!(one.converged && one.iterations > 3, "{}", one.iterations);
+        for threads in [2, 5] {
+            let many = solve(threads);
+            assert_eq!(many.iterations, one.iterations, "{threads} threads");
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert!(
+                bits(&many.elevation_m) == bits(&one.elevation_m),
+                "{threads} threads"
+            );
+        }
+    }
+
     #[test]
     fn a_patch_of_saturated_pixels_is_an_island_and_solved_whole() {
         let (rows, cols) = (24, 26);
@@ -2028,7 +2228,7 @@ mod tests {
         }
         let system = MrfSystem::paper(rows, cols, &readings, Some(&img), &PaperParams::default())
             .unwrap_or_else(|e| panic!("{e}"));
-        let islands = Islands::find(&system);
+        let islands = Islands::find(&system, &system.diagonal());
         assert_eq!(islands.count(), 1);
         let mut cells = islands.cells.clone();
         cells.sort_unstable();
@@ -2067,7 +2267,11 @@ mod tests {
             let system =
                 MrfSystem::paper(rows, cols, &readings, Some(&img), &PaperParams::default())
                     .unwrap_or_else(|e| panic!("{e}"));
-            let t = interpolation(&FineRows::new(&system));
+            let diag = system.diagonal();
+            let t = interpolation(&FineRows {
+                system: &system,
+                diag: &diag,
+            });
             assert!(t.halved());
             let (crows, ccols) = t.coarse_shape();
             let padded = |n: usize, w: usize, f: &dyn Fn(usize) -> f32| {
@@ -2109,7 +2313,11 @@ mod tests {
             let system =
                 MrfSystem::paper(rows, cols, &readings, Some(&img), &PaperParams::default())
                     .unwrap_or_else(|e| panic!("{e}"));
-            let fine = FineRows::new(&system);
+            let diag = system.diagonal();
+            let fine = FineRows {
+                system: &system,
+                diag: &diag,
+            };
             let t = interpolation(&fine);
             assert_eq!(t.weight, interpolation_entries(&Fine(&system)).weight);
             let (a, b) = (galerkin(&fine, &t), galerkin_scatter(&Fine(&system), &t));
