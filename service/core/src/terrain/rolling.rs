@@ -1007,14 +1007,14 @@ impl FusionInputs {
     pub fn solve(&self) -> Result<FusedDem, RollingError> {
         let g = self.geometry;
         let counts: Vec<f64> = self.count.iter().map(|&c| f64::from(c)).collect();
-        let system = MrfSystem::paper_with_prior(
+        let system = MrfSystem::paper_with_prior_on(
             g.rows,
             g.cols,
-            &counts,
-            &self.mean_m,
+            (&counts, &self.mean_m),
             self.image.as_deref(),
             &self.params,
             self.prior.as_ref().map(|(v, w)| (v.as_slice(), *w)),
+            self.threads,
         )
         .map_err(|e| match e {
             FusionError::NoReadings => RollingError::NoReadings,
@@ -1689,6 +1689,41 @@ mod tests {
             .map(|(a, b)| (a - b).abs())
             .fold(0.0_f32, f32::max);
         assert!(worst < 1e-2, "{worst}");
+    }
+
+    #[test]
+    fn the_fused_map_does_not_depend_on_the_solver_threads() {
+        let mut d = dem(config(96, 1.0));
+        d.add_points(1, &sample(&d, 5, |e, n| 5.0 * (e * 0.05).sin() + 0.02 * n));
+        let mut inputs = d.fusion_inputs().unwrap_or_else(|e| panic!("{e}"));
+        // A textured image, so that the edge weights vary and there are islands.
+        let mut state = 3u64;
+        let image = (0..inputs.count.len())
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                let v = (state >> 40) as f32 / (1u64 << 24) as f32;
+                if v > 0.9 { 1.0 } else { v }
+            })
+            .collect();
+        inputs.image = Some(image);
+        let solve = |threads| {
+            let mut i = inputs.clone();
+            i.threads = threads;
+            i.solve().unwrap_or_else(|e| panic!("{e}"))
+        };
+        let one = solve(1);
+        assert!(one.converged && one.iterations > 2, "{}", one.iterations);
+        let bits = |f: &FusedDem| {
+            f.elevation_m
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        };
+        for threads in [2, 4] {
+            let many = solve(threads);
+            assert_eq!(many.iterations, one.iterations, "{threads} threads");
+            assert!(bits(&many) == bits(&one), "{threads} threads");
+        }
     }
 
     #[test]
