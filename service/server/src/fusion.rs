@@ -21,7 +21,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use pinpoint_core::hazard::illumination::SunDirection;
-use pinpoint_core::hazard::{Assessment, EgressMap, HazardInput, LanderModel, SiteRequest};
+use pinpoint_core::hazard::{
+    Assessment, EgressCache, EgressMap, HazardInput, LanderModel, SiteRequest,
+};
 use pinpoint_core::planning::RoverModel;
 use pinpoint_core::terrain::rolling::{FusedDem, FusionInputs, RollingError};
 
@@ -55,8 +57,14 @@ impl HazardJob {
     }
 
     /// Layers and sites of one fused map, the egress planned on `regional` when the window
-    /// cannot hold it ([`HazardJob::needs_regional_map`]) and a regional map exists.
-    pub fn run(&self, fused: &FusedDem, regional: Option<&FusedDem>) -> Result<Assessment, String> {
+    /// cannot hold it ([`HazardJob::needs_regional_map`]) and a regional map exists, with the
+    /// outcomes `cache` keeps for it.
+    pub fn run(
+        &self,
+        fused: &FusedDem,
+        regional: Option<&FusedDem>,
+        cache: Option<&mut EgressCache>,
+    ) -> Result<Assessment, String> {
         let suns: Vec<SunDirection> = self.sun.into_iter().collect();
         let request = SiteRequest {
             top_k: self.top_k,
@@ -69,6 +77,7 @@ impl HazardJob {
             .map(|r| EgressMap {
                 elevation_m: &r.elevation_m,
                 geometry: &r.geometry,
+                cache,
             });
         pinpoint_core::hazard::assess_with_egress_map(
             &HazardInput {
@@ -97,6 +106,8 @@ pub struct HazardOutcome {
     pub time: Duration,
     /// The fused map's newest frame time.
     pub t_ns: u64,
+    /// Egress checks answered from the outcomes kept for the regional map.
+    pub egress_kept: usize,
 }
 
 /// One fusion to run: the window's, and with every few the regional map's.
@@ -163,6 +174,8 @@ impl FusionWorker {
                 // outcome of a regional solve not yet handed back.
                 let mut regional_map: Option<FusedDem> = None;
                 let mut carried: Option<RegionalOutcome> = None;
+                // Egress outcomes on the regional map, which changes with every few fusions.
+                let mut egress_cache = EgressCache::new();
                 while let Ok(job) = job_rx.recv() {
                     let solve_regional = |inputs: FusionInputs, map: &mut Option<FusedDem>| {
                         let start = Instant::now();
@@ -180,22 +193,24 @@ impl FusionWorker {
                         let result = window.solve();
                         (result, start.elapsed())
                     };
-                    let assess =
-                        |result: &Result<FusedDem, RollingError>,
-                         regional_map: Option<&FusedDem>| {
-                            match (&hazard, result) {
-                                (Some(job), Ok(fused)) => {
-                                    let start = Instant::now();
-                                    let result = job.run(fused, regional_map);
-                                    Some(HazardOutcome {
-                                        result,
-                                        time: start.elapsed(),
-                                        t_ns: fused.t_ns,
-                                    })
-                                }
-                                _ => None,
+                    let assess = |result: &Result<FusedDem, RollingError>,
+                                  regional_map: Option<&FusedDem>,
+                                  cache: &mut EgressCache| {
+                        match (&hazard, result) {
+                            (Some(job), Ok(fused)) => {
+                                let start = Instant::now();
+                                let hits = cache.hits;
+                                let result = job.run(fused, regional_map, Some(&mut *cache));
+                                Some(HazardOutcome {
+                                    result,
+                                    time: start.elapsed(),
+                                    t_ns: fused.t_ns,
+                                    egress_kept: cache.hits - hits,
+                                })
                             }
-                        };
+                            _ => None,
+                        }
+                    };
                     // The regional map is solved after the window's sites are sent (they use the
                     // one before), so that it never delays them. The very first one is solved
                     // beside the window's, on a second thread (the other core is mostly idle);
@@ -224,7 +239,7 @@ impl FusionWorker {
                         if needs_first && let Some(f) = first.take() {
                             take_first(f.join(), &mut carried, &mut regional_map);
                         }
-                        let hazard = assess(&result, regional_map.as_ref());
+                        let hazard = assess(&result, regional_map.as_ref(), &mut egress_cache);
                         let outcome = FusionOutcome {
                             result,
                             regional: regional.or_else(|| carried.take()),
@@ -242,6 +257,23 @@ impl FusionWorker {
                     }
                     if let Some(inputs) = later {
                         carried = Some(solve_regional(inputs, &mut regional_map));
+                        // The last assessment's egress starts planned on the new map now, in
+                        // the time before the next fusion, rather than on its path.
+                        if let (Some(job), Some(map)) = (&hazard, &regional_map) {
+                            let start = Instant::now();
+                            let planned = egress_cache.prepare(
+                                &map.elevation_m,
+                                &map.geometry,
+                                &job.rover,
+                                job.egress_m,
+                                None,
+                            );
+                            tracing::debug!(
+                                planned = ?planned,
+                                prepare_ms = start.elapsed().as_secs_f64() * 1e3,
+                                "egress planned on the new regional map"
+                            );
+                        }
                     }
                 }
             })?;

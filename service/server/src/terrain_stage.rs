@@ -459,6 +459,8 @@ impl TerrainStage {
                             prepare_ms = s.last_prepare_s.unwrap_or(f64::NAN) * 1e3,
                             solve_ms = solve_s * 1e3,
                             hazard_ms = secs * 1e3,
+                            egress_checks = assessment.egress_checks,
+                            egress_kept = h.egress_kept,
                             "sites ready"
                         );
                     }

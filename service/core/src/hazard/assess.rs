@@ -1,6 +1,8 @@
 //! The whole assessment of one DEM: hazard layers, then sites checked in rank order for a
 //! feasible rover egress ([`crate::planning`]). What the tools and the service call.
 
+use std::collections::HashMap;
+
 use crate::hazard::LanderModel;
 use crate::hazard::layers::{self, HazardError, HazardInput, HazardLayers};
 use crate::hazard::sites::{self, Egress, SiteRequest, SiteSelection};
@@ -32,11 +34,139 @@ pub struct Assessment {
 /// (the service's regional map, which holds the whole drive where the zoomed-in hazard window
 /// cannot). Sites are found on the hazard DEM; each candidate's egress starts at the egress
 /// map's cell under the site.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug)]
 pub struct EgressMap<'a> {
     /// Row-major, row 0 north, NaN unknown.
     pub elevation_m: &'a [f32],
     pub geometry: &'a GridGeometry,
+    /// Outcomes kept from earlier assessments on the same map (see [`EgressCache`]).
+    pub cache: Option<&'a mut EgressCache>,
+}
+
+/// The request every egress check makes.
+fn egress_request(egress_m: f64, objective_m: Option<(f64, f64)>) -> EgressRequest {
+    EgressRequest {
+        distance_m: egress_m,
+        objective_m,
+        max_expansions: None,
+    }
+}
+
+/// The most outcomes an [`EgressCache`] keeps for one map; past it, it starts again.
+const EGRESS_CACHE_MAX: usize = 256;
+
+/// Egress outcomes kept between assessments, by start cell. A plan depends only on the egress
+/// map, the rover, the request and the start, so an outcome is reused only while the map (bit
+/// for bit), the rover and the request are those it was planned with; the selection is then
+/// the same as without the cache. The service keeps one for its regional map, which changes
+/// with every few fusions only, and plans the last assessment's starts again on each new map
+/// in the time between fusions ([`EgressCache::prepare`]), so that the checks on the frame ->
+/// site path find them. Planner errors are not kept.
+#[derive(Debug, Default)]
+pub struct EgressCache {
+    key: Option<EgressKey>,
+    outcomes: HashMap<(usize, usize), Egress>,
+    /// Map positions (east, north) of the starts the latest assessment checked, in order.
+    recent_m: Vec<(f64, f64)>,
+    /// Checks answered from the cache, and planned, since it was made.
+    pub hits: usize,
+    pub misses: usize,
+}
+
+/// What an [`EgressCache`]'s outcomes were planned with.
+#[derive(Debug, PartialEq)]
+struct EgressKey {
+    elevation_bits: Vec<u32>,
+    geometry: GridGeometry,
+    rover: RoverModel,
+    request: EgressRequest,
+}
+
+impl EgressCache {
+    pub fn new() -> EgressCache {
+        EgressCache::default()
+    }
+
+    /// Makes the outcomes those of `elevation_m` on `geometry` for `rover` and `request`: kept
+    /// when they are, else dropped.
+    fn bind(
+        &mut self,
+        elevation_m: &[f32],
+        geometry: &GridGeometry,
+        rover: &RoverModel,
+        request: &EgressRequest,
+    ) {
+        let same = self.key.as_ref().is_some_and(|k| {
+            k.geometry == *geometry
+                && k.rover == *rover
+                && k.request == *request
+                && k.elevation_bits.len() == elevation_m.len()
+                && k.elevation_bits
+                    .iter()
+                    .zip(elevation_m)
+                    .all(|(b, v)| *b == v.to_bits())
+        });
+        if !same || self.outcomes.len() >= EGRESS_CACHE_MAX {
+            self.outcomes.clear();
+            self.key = Some(EgressKey {
+                elevation_bits: elevation_m.iter().map(|v| v.to_bits()).collect(),
+                geometry: *geometry,
+                rover: rover.clone(),
+                request: request.clone(),
+            });
+        }
+    }
+
+    /// Outcomes kept (for the map last bound).
+    pub fn len(&self) -> usize {
+        self.outcomes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.outcomes.is_empty()
+    }
+
+    /// Plans, on `map` (its own cache is not used), the starts under the positions the latest
+    /// assessment checked that it does not hold yet: run when the egress map changes, so
+    /// that the next assessment's checks are answered at once. Returns how many it planned.
+    pub fn prepare(
+        &mut self,
+        elevation_m: &[f32],
+        geometry: &GridGeometry,
+        rover: &RoverModel,
+        egress_m: f64,
+        objective_m: Option<(f64, f64)>,
+    ) -> Result<usize, EgressError> {
+        let request = egress_request(egress_m, objective_m);
+        let mut planner = Planner::new(elevation_m, geometry, rover)?;
+        planner.set_heuristic_weight(EGRESS_HEURISTIC_WEIGHT)?;
+        self.bind(elevation_m, geometry, rover, &request);
+        let mut planned = 0;
+        for &(east_m, north_m) in &self.recent_m {
+            let Some(start) = geometry.cell_of(east_m, north_m) else {
+                continue;
+            };
+            if self.outcomes.contains_key(&start) || self.outcomes.len() >= EGRESS_CACHE_MAX {
+                continue;
+            }
+            if let Ok(plan) = planner.plan(start, &request) {
+                self.outcomes.insert(start, planned_egress(plan));
+                planned += 1;
+            }
+        }
+        Ok(planned)
+    }
+}
+
+/// A plan as a site's egress.
+fn planned_egress(plan: crate::planning::EgressPlan) -> Egress {
+    Egress {
+        feasible: plan.feasible,
+        length_m: plan.length_m,
+        reach_m: plan.end_distance_m,
+        waypoints_m: plan.waypoints_m,
+        reason: plan.reason,
+    }
 }
 
 /// Computes the layers of `input` and selects sites; with `egress_m > 0`, every candidate in
@@ -94,17 +224,20 @@ pub fn select_with_egress(
     if egress_m == 0.0 {
         return Ok((sites::select(layers, lander, request, None), 0));
     }
-    let egress_request = EgressRequest {
-        distance_m: egress_m,
-        objective_m,
-        max_expansions: None,
-    };
+    let egress_request = egress_request(egress_m, objective_m);
+    let on_egress_map = egress_map.is_some();
     let map = egress_map.unwrap_or(EgressMap {
         elevation_m: &layers.elevation_m,
         geometry: &layers.geometry,
+        cache: None,
     });
+    let EgressMap {
+        elevation_m: map_elevation_m,
+        geometry: map_geometry,
+        mut cache,
+    } = map;
     // Checks the request once, up front, so that a bad one is an error and not a refusal.
-    let mut planner = Planner::new(map.elevation_m, map.geometry, rover)?;
+    let mut planner = Planner::new(map_elevation_m, map_geometry, rover)?;
     // The check decides feasibility, which weighted A* decides exactly as plain A* does, with
     // a path at most EGRESS_HEURISTIC_WEIGHT times the cheapest and far fewer states on rough
     // ground.
@@ -112,13 +245,17 @@ pub fn select_with_egress(
     if !(egress_m.is_finite() && egress_m > 0.0) {
         return Err(EgressError::BadDistance(egress_m).into());
     }
+    if let Some(c) = cache.as_deref_mut() {
+        c.bind(map_elevation_m, map_geometry, rover, &egress_request);
+        c.recent_m.clear();
+    }
     let mut checks = 0usize;
     let mut failure: Option<EgressError> = None;
     let mut check = |row: usize, col: usize| -> Egress {
         checks += 1;
-        let start = if egress_map.is_some() {
+        let start = if on_egress_map {
             let (east_m, north_m) = layers.geometry.cell_centre(row, col);
-            match map.geometry.cell_of(east_m, north_m) {
+            match map_geometry.cell_of(east_m, north_m) {
                 Some(cell) => cell,
                 None => {
                     return Egress {
@@ -135,14 +272,24 @@ pub fn select_with_egress(
         } else {
             (row, col)
         };
+        if let Some(c) = cache.as_deref_mut() {
+            c.recent_m.push(map_geometry.cell_centre(start.0, start.1));
+            if let Some(kept) = c.outcomes.get(&start) {
+                c.hits += 1;
+                return kept.clone();
+            }
+            c.misses += 1;
+        }
         match planner.plan(start, &egress_request) {
-            Ok(plan) => Egress {
-                feasible: plan.feasible,
-                length_m: plan.length_m,
-                reach_m: plan.end_distance_m,
-                waypoints_m: plan.waypoints_m,
-                reason: plan.reason,
-            },
+            Ok(plan) => {
+                let egress = planned_egress(plan);
+                if let Some(c) = cache.as_deref_mut()
+                    && c.outcomes.len() < EGRESS_CACHE_MAX
+                {
+                    c.outcomes.insert(start, egress.clone());
+                }
+                egress
+            }
             Err(e) => {
                 let reason = e.to_string();
                 failure.get_or_insert(e);
@@ -208,6 +355,7 @@ mod tests {
         let map = EgressMap {
             elevation_m: &z_wide,
             geometry: &wide,
+            cache: None,
         };
         let with_map =
             assess_with_egress_map(&input, &lander, &rover, &request, 100.0, None, Some(map))
@@ -242,9 +390,63 @@ mod tests {
             Some(EgressMap {
                 elevation_m: &z_elsewhere,
                 geometry: &elsewhere,
+                cache: None,
             }),
         )
         .unwrap();
         assert!(off.selection.sites.is_empty());
+    }
+
+    #[test]
+    fn kept_egress_outcomes_give_the_same_sites_and_a_new_map_replans() {
+        let window = GridGeometry::centred(0.0, 0.0, 0.5, 96, 96).unwrap();
+        let wide = GridGeometry::centred(10.0, -5.0, 2.0, 200, 200).unwrap();
+        let (z_window, z_wide) = (sample(&window), sample(&wide));
+        let input = HazardInput {
+            elevation_m: &z_window,
+            geometry: &window,
+            sigma_m: None,
+            suns: &[],
+        };
+        let (lander, rover) = (LanderModel::default(), RoverModel::default());
+        let request = SiteRequest {
+            top_k: 3,
+            ..SiteRequest::default()
+        };
+        let run = |z: &[f32], cache: Option<&mut EgressCache>| {
+            let map = EgressMap {
+                elevation_m: z,
+                geometry: &wide,
+                cache,
+            };
+            assess_with_egress_map(&input, &lander, &rover, &request, 100.0, None, Some(map))
+                .unwrap()
+        };
+        let plain = run(&z_wide, None);
+        assert_eq!(plain.selection.sites.len(), 3, "{:?}", plain.selection);
+        let mut cache = EgressCache::new();
+        let first = run(&z_wide, Some(&mut cache));
+        assert_eq!(first.selection, plain.selection);
+        assert_eq!((cache.hits, cache.misses), (0, first.egress_checks));
+        // The same map again: every check answered from the cache, the same sites.
+        let again = run(&z_wide, Some(&mut cache));
+        assert_eq!(again.selection, plain.selection);
+        assert_eq!(cache.hits, again.egress_checks);
+        // One cell changed: nothing is reused.
+        let mut changed = z_wide.clone();
+        changed[0] += 0.5;
+        let (hits, misses) = (cache.hits, cache.misses);
+        let moved = run(&changed, Some(&mut cache));
+        assert_eq!(cache.hits, hits);
+        assert_eq!(cache.misses, misses + moved.egress_checks);
+        // Prepared on a new map, the next assessment's checks are all answered.
+        let mut newer = z_wide.clone();
+        newer[1] -= 0.25;
+        let planned = cache.prepare(&newer, &wide, &rover, 100.0, None).unwrap();
+        assert_eq!(planned, moved.egress_checks);
+        let hits = cache.hits;
+        let prepared = run(&newer, Some(&mut cache));
+        assert_eq!(cache.hits, hits + prepared.egress_checks);
+        assert_eq!(prepared.selection, run(&newer, None).selection);
     }
 }

@@ -20,7 +20,8 @@ pub mod sites;
 pub mod slope;
 
 pub use assess::{
-    AssessError, Assessment, EgressMap, assess, assess_with_egress_map, select_with_egress,
+    AssessError, Assessment, EgressCache, EgressMap, assess, assess_with_egress_map,
+    select_with_egress,
 };
 pub use lander::{LanderModel, LanderModelError};
 pub use layers::{HazardError, HazardInput, HazardLayers, compute};
