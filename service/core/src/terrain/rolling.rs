@@ -1007,14 +1007,14 @@ impl FusionInputs {
     pub fn solve(&self) -> Result<FusedDem, RollingError> {
         let g = self.geometry;
         let counts: Vec<f64> = self.count.iter().map(|&c| f64::from(c)).collect();
-        let system = MrfSystem::paper_with_prior_on(
+        let system = MrfSystem::paper_with_prior(
             g.rows,
             g.cols,
-            (&counts, &self.mean_m),
+            &counts,
+            &self.mean_m,
             self.image.as_deref(),
             &self.params,
             self.prior.as_ref().map(|(v, w)| (v.as_slice(), *w)),
-            self.threads,
         )
         .map_err(|e| match e {
             FusionError::NoReadings => RollingError::NoReadings,
@@ -1723,6 +1723,54 @@ mod tests {
             let many = solve(threads);
             assert_eq!(many.iterations, one.iterations, "{threads} threads");
             assert!(bits(&many) == bits(&one), "{threads} threads");
+        }
+    }
+
+    /// Warm solves of a textured 512² window on one thread and on two, alternated in one
+    /// process (the VM's speed drifts between runs): `cargo test --release -p pinpoint-core
+    /// solver_threads_timing -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "timing; run by hand"]
+    #[allow(clippy::print_stderr)]
+    fn solver_threads_timing() {
+        let mut d = dem(config(512, 1.0));
+        let surface = |e: f64, n: f64| 5.0 * (e * 0.05).sin() + 3.0 * (n * 0.07).cos() + 0.02 * e;
+        d.add_points(1, &sample(&d, 10, surface));
+        let mut inputs = d.fusion_inputs().unwrap_or_else(|e| panic!("{e}"));
+        let mut state = 3u64;
+        let image: Vec<f32> = (0..inputs.count.len())
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                let v = (state >> 40) as f32 / (1u64 << 24) as f32;
+                if v > 0.95 { 1.0 } else { 0.3 + 0.4 * v }
+            })
+            .collect();
+        inputs.image = Some(image);
+        let cold = inputs.solve().unwrap_or_else(|e| panic!("{e}"));
+        // Warm: the previous map, and a stripe of new readings.
+        inputs.previous_m = cold.elevation_m.iter().map(|&v| f64::from(v)).collect();
+        for i in (0..inputs.count.len()).step_by(37).take(2000) {
+            inputs.count[i] += 1;
+            inputs.mean_m[i] += 0.1;
+        }
+        let mut times = [Vec::new(), Vec::new()];
+        for _ in 0..8 {
+            for (slot, threads) in [1, 2].into_iter().enumerate() {
+                let mut i = inputs.clone();
+                i.threads = threads;
+                let t = std::time::Instant::now();
+                let f = i.solve().unwrap_or_else(|e| panic!("{e}"));
+                times[slot].push((t.elapsed().as_secs_f64() * 1e3, f.iterations));
+            }
+        }
+        for (threads, t) in [1, 2].iter().zip(&mut times) {
+            t.sort_by(|a, b| a.0.total_cmp(&b.0));
+            eprintln!(
+                "{threads} thread(s): min {:.1} ms, median {:.1} ms, {} iterations",
+                t[0].0,
+                t[t.len() / 2].0,
+                t[0].1
+            );
         }
     }
 

@@ -271,12 +271,9 @@ fn finite_or_dark(x: f32) -> f32 {
 /// The paper's edge weights from a registered image, vectorised: `w_ij = 2 λ_img max(min(q_i,
 /// q_j) e^(−c |x_i − x_j|), floor)` to the east and south neighbours (0 on the last column and
 /// row).
-/// The edge weights of a band of `rows` rows; `image` and `q` hold one row more when the band's
-/// last row has a south neighbour (`next_row`).
 struct ImageWeights<'a> {
     rows: usize,
     cols: usize,
-    next_row: bool,
     image: &'a [f32],
     q: &'a [f64],
     scale: f64,
@@ -293,7 +290,6 @@ impl crate::simd::Kernel for ImageWeights<'_> {
         let ImageWeights {
             rows,
             cols,
-            next_row,
             image,
             q,
             scale,
@@ -313,7 +309,7 @@ impl crate::simd::Kernel for ImageWeights<'_> {
             for (c, e) in er.iter_mut().enumerate() {
                 *e = w(qr[c], qr[c + 1], xr[c], xr[c + 1]);
             }
-            if r + 1 < rows || next_row {
+            if r + 1 < rows {
                 let (xs, qs) = (
                     &image[at + cols..at + 2 * cols],
                     &q[at + cols..at + 2 * cols],
@@ -336,19 +332,6 @@ impl MrfSystem {
         readings: &[Reading],
         image: Option<&[f32]>,
         params: &PaperParams,
-    ) -> Result<MrfSystem, FusionError> {
-        Self::paper_on(rows, cols, readings, image, params, 1)
-    }
-
-    /// [`MrfSystem::paper`] with the edge weights computed in bands of rows on `threads`
-    /// threads (the same system bit for bit).
-    fn paper_on(
-        rows: usize,
-        cols: usize,
-        readings: &[Reading],
-        image: Option<&[f32]>,
-        params: &PaperParams,
-        threads: usize,
     ) -> Result<MrfSystem, FusionError> {
         params.check()?;
         let (count, sum) = accumulate(rows, cols, readings)?;
@@ -391,26 +374,16 @@ impl MrfSystem {
             }
             Some(img) if n > 0 => {
                 let q = shading_coefficients(img);
-                // Bands of rows, each edge computed as on one thread: the same bit for bit.
-                let bands = crate::parallel::row_bands(0..rows, threads);
-                let east = crate::parallel::split_rows(&mut weight_east, cols, &bands);
-                let south = crate::parallel::split_rows(&mut weight_south, cols, &bands);
-                let work: Vec<_> = bands.into_iter().zip(east.into_iter().zip(south)).collect();
-                crate::parallel::on_threads(work, |(band, (east, south))| {
-                    let next_row = band.end < rows;
-                    let rows_read = band.start * cols..(band.end + usize::from(next_row)) * cols;
-                    crate::simd::widest(ImageWeights {
-                        rows: band.len(),
-                        cols,
-                        next_row,
-                        image: &img[rows_read.clone()],
-                        q: &q[rows_read],
-                        scale,
-                        contrast: params.contrast,
-                        floor: params.weight_floor,
-                        east,
-                        south,
-                    });
+                crate::simd::widest(ImageWeights {
+                    rows,
+                    cols,
+                    image: img,
+                    q: &q,
+                    scale,
+                    contrast: params.contrast,
+                    floor: params.weight_floor,
+                    east: &mut weight_east,
+                    south: &mut weight_south,
                 });
             }
             Some(_) => {}
@@ -442,21 +415,6 @@ impl MrfSystem {
         params: &PaperParams,
         prior: Option<(&[f64], f64)>,
     ) -> Result<MrfSystem, FusionError> {
-        let cells = (reading_count, reading_mean_m);
-        Self::paper_with_prior_on(rows, cols, cells, image, params, prior, 1)
-    }
-
-    /// [`MrfSystem::paper_with_prior`] (`cells`: the reading counts and means) on `threads`
-    /// threads, as [`MrfSystem::paper`] is on them.
-    pub(crate) fn paper_with_prior_on(
-        rows: usize,
-        cols: usize,
-        (reading_count, reading_mean_m): (&[f64], &[f64]),
-        image: Option<&[f32]>,
-        params: &PaperParams,
-        prior: Option<(&[f64], f64)>,
-        threads: usize,
-    ) -> Result<MrfSystem, FusionError> {
         let n = rows.saturating_mul(cols);
         let per_cell = "must hold one value per cell";
         for (field, len) in [
@@ -487,7 +445,7 @@ impl MrfSystem {
             col: 0,
             elevation_m: 0.0,
         }];
-        let mut system = Self::paper_on(rows, cols, &placeholder, image, params, threads)?;
+        let mut system = Self::paper(rows, cols, &placeholder, image, params)?;
         let mut any = false;
         for i in 0..n {
             let (c, m) = (reading_count[i], reading_mean_m[i]);
@@ -876,16 +834,6 @@ mod tests {
                     "cell {i}: {g} against {w}"
                 );
             }
-        }
-        // In bands of rows on threads, the same bit for bit.
-        let bits = |s: &MrfSystem| {
-            let all = s.weight_east().iter().chain(s.weight_south());
-            all.map(|v| v.to_bits()).collect::<Vec<_>>()
-        };
-        for threads in [2, 3, 36, 100] {
-            let on =
-                MrfSystem::paper_on(rows, cols, &readings, Some(&img), &params, threads).unwrap();
-            assert!(bits(&on) == bits(&system), "{threads} threads");
         }
     }
 }
