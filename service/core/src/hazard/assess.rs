@@ -333,11 +333,18 @@ mod tests {
         z
     }
 
+    /// A 48 m hazard window, and a 400 m egress map around it.
+    fn window_and_wide() -> (GridGeometry, GridGeometry) {
+        (
+            GridGeometry::centred(0.0, 0.0, 0.5, 96, 96).unwrap(),
+            GridGeometry::centred(10.0, -5.0, 2.0, 200, 200).unwrap(),
+        )
+    }
+
     #[test]
     fn the_egress_runs_on_the_egress_map_where_the_hazard_window_is_too_small() {
         // A 48 m hazard window cannot hold a 100 m drive; a 400 m egress map around it can.
-        let window = GridGeometry::centred(0.0, 0.0, 0.5, 96, 96).unwrap();
-        let wide = GridGeometry::centred(10.0, -5.0, 2.0, 200, 200).unwrap();
+        let (window, wide) = window_and_wide();
         let (z_window, z_wide) = (sample(&window), sample(&wide));
         let input = HazardInput {
             elevation_m: &z_window,
@@ -399,8 +406,7 @@ mod tests {
 
     #[test]
     fn kept_egress_outcomes_give_the_same_sites_and_a_new_map_replans() {
-        let window = GridGeometry::centred(0.0, 0.0, 0.5, 96, 96).unwrap();
-        let wide = GridGeometry::centred(10.0, -5.0, 2.0, 200, 200).unwrap();
+        let (window, wide) = window_and_wide();
         let (z_window, z_wide) = (sample(&window), sample(&wide));
         let input = HazardInput {
             elevation_m: &z_window,

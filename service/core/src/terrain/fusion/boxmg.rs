@@ -79,6 +79,13 @@
 //! - `A x` gathers row by row, the dot products run in eight lanes, and CG takes the cycle's
 //!   f32 answer as it is.
 //!
+//! **2026-12-14, evening.** The island search walked the grid through closures that tested
+//! each edge's strength again at every visit (10 ms of a 16.6 ms set-up at 512²); the edges it
+//! follows are now computed once per edge as bits (`followed_edges`), 4 ms. With
+//! [`Options::threads`] ≥ 2 the finest level's factors and islands are built on a second
+//! thread beside the coarse levels: 16.6 → 10.6 ms on the world of the tests (`image`), 25 →
+//! 19 ms on the rolling DEM's timing world, where the coarse chain is the longer half.
+//!
 //! Tried and not kept: the V-cycle compiled for AVX2+FMA or AVX-512 through
 //! [`crate::simd::widest`] (iterative, everything inlined: 53 → 57-58 ms); four rows a
 //! group in the row solves (71 → 75 ms); and, again, 2 sweeps (9 iterations, 131 ms), 2 fine
