@@ -84,7 +84,10 @@
 //! follows are now computed once per edge as bits (`followed_edges`), 4 ms. With
 //! [`Options::threads`] ≥ 2 the finest level's factors and islands are built on a second
 //! thread beside the coarse levels: 16.6 → 10.6 ms on the world of the tests (`image`), 25 →
-//! 19 ms on the rolling DEM's timing world, where the coarse chain is the longer half.
+//! 19 ms on the rolling DEM's timing world, where the coarse chain is the longer half. The
+//! halved transfers run row by row without branches in the interior (`restrict_row`,
+//! `prolong_row`, the same sums in the same order): at 512² a restriction 0.49 → 0.33 ms and a
+//! prolongation 0.86 → 0.22 ms (fastest of 50).
 //!
 //! Tried and not kept: the V-cycle compiled for AVX2+FMA or AVX-512 through
 //! [`crate::simd::widest`] (iterative, everything inlined: 53 → 57-58 ms); four rows a
@@ -441,39 +444,28 @@ impl Transfer {
 
     /// [`Transfer::restrict`] of a halved transfer, gathered coarse cell by coarse cell: the
     /// fine rows `2R − 1` (through its upper parent, slot 1), `2R` and `2R + 1`, each at the
-    /// columns `2C − 1` (slot 1), `2C` and `2C + 1`.
+    /// columns `2C − 1` (slot 1), `2C` and `2C + 1`. Row by row over slices, each coarse cell's
+    /// sum taken in that order (the same sums as cell by cell), so that the interior of a row
+    /// runs without branches.
     fn restrict_halved(&self, fine: &[f32], cols: usize, coarse: &mut [f32]) {
         let rows = self.rows.lo.len();
         let (crows, ccols) = self.coarse_shape();
         let (fp, cp) = (pad(cols), pad(ccols));
         for cr in 0..crows {
-            let mut taps = [(0usize, 0usize); 3];
-            let mut n = 0;
+            let out = &mut coarse[cp + cr * ccols..cp + (cr + 1) * ccols];
+            out.iter_mut().for_each(|o| *o = 0.0);
             for (fr, slot) in [
                 (2 * cr as isize - 1, 1),
                 (2 * cr as isize, 0),
                 (2 * cr as isize + 1, 0),
             ] {
-                if fr >= 0 && (fr as usize) < rows {
-                    taps[n] = (fr as usize, slot);
-                    n += 1;
+                if fr < 0 || fr as usize >= rows {
+                    continue;
                 }
-            }
-            let out = &mut coarse[cp + cr * ccols..cp + (cr + 1) * ccols];
-            for (cc, o) in out.iter_mut().enumerate() {
-                let c = 2 * cc;
-                let mut acc = 0.0f32;
-                for &(fr, a) in &taps[..n] {
-                    let i = fr * cols + c;
-                    if cc > 0 {
-                        acc += self.weight[i - 1][2 * a + 1] * fine[fp + i - 1];
-                    }
-                    acc += self.weight[i][2 * a] * fine[fp + i];
-                    if c + 1 < cols {
-                        acc += self.weight[i + 1][2 * a] * fine[fp + i + 1];
-                    }
-                }
-                *o = acc;
+                let at = fr as usize * cols;
+                let f = &fine[fp + at..fp + at + cols];
+                let w = &self.weight[at..at + cols];
+                restrict_row(out, f, w, slot);
             }
         }
     }
@@ -493,24 +485,11 @@ impl Transfer {
             let hi = (r % 2 == 1 && r / 2 + 1 < crows).then(|| coarse_row(r / 2 + 1));
             let out = &mut fine[fp + r * cols..fp + (r + 1) * cols];
             let w = &self.weight[r * cols..(r + 1) * cols];
-            for (c, (o, w)) in out.iter_mut().zip(w).enumerate() {
-                let cc = c / 2;
-                let mut v = w[0] * lo[cc];
-                let odd = c % 2 == 1;
-                if odd {
-                    v += w[1] * lo[cc + 1];
-                }
-                if let Some(hi) = hi {
-                    v += w[2] * hi[cc];
-                    if odd {
-                        v += w[3] * hi[cc + 1];
-                    }
-                }
-                if add {
-                    *o += v;
-                } else {
-                    *o = v;
-                }
+            match (hi, add) {
+                (None, false) => prolong_row::<false, false>(out, w, lo, lo),
+                (None, true) => prolong_row::<false, true>(out, w, lo, lo),
+                (Some(hi), false) => prolong_row::<true, false>(out, w, lo, hi),
+                (Some(hi), true) => prolong_row::<true, true>(out, w, lo, hi),
             }
         }
     }
@@ -576,6 +555,85 @@ impl Transfer {
                 }
             }
         }
+    }
+}
+
+/// One fine row's part of a coarse row of [`Transfer::restrict_halved`]: `out[C]` plus the
+/// fine values at columns `2C − 1` (through their upper column parent), `2C` and `2C + 1`
+/// times their weights, added in that order; `slot` is the row's parent (0 lower, 1 upper).
+#[inline(always)]
+fn restrict_row(out: &mut [f32], f: &[f32], w: &[[f32; 4]], slot: usize) {
+    let cols = f.len().min(w.len());
+    let ccols = out.len();
+    let (a, b) = (2 * slot, 2 * slot + 1);
+    let cell = |o: &mut f32, cc: usize| {
+        let c = 2 * cc;
+        if cc > 0 {
+            *o += w[c - 1][b] * f[c - 1];
+        }
+        *o += w[c][a] * f[c];
+        if c + 1 < cols {
+            *o += w[c + 1][a] * f[c + 1];
+        }
+    };
+    // The interior: both neighbours exist.
+    let interior = 1..ccols.min(cols.saturating_sub(1) / 2).max(1);
+    if let Some(o) = out.first_mut() {
+        cell(o, 0);
+    }
+    for cc in interior.clone() {
+        let c = 2 * cc;
+        let o = &mut out[cc];
+        *o += w[c - 1][b] * f[c - 1];
+        *o += w[c][a] * f[c];
+        *o += w[c + 1][a] * f[c + 1];
+    }
+    for (cc, o) in out.iter_mut().enumerate().skip(interior.end) {
+        cell(o, cc);
+    }
+}
+
+/// One fine row of [`Transfer::prolong_halved`] from its coarse rows `lo` (and `hi` with
+/// `HI`), set or added (`ADD`): column `2C` takes `w0 lo[C] (+ w2 hi[C])`, column `2C + 1`
+/// `w0 lo[C] + w1 lo[C + 1] (+ w2 hi[C] + w3 hi[C + 1])`, summed in that order.
+#[inline(always)]
+fn prolong_row<const HI: bool, const ADD: bool>(
+    out: &mut [f32],
+    w: &[[f32; 4]],
+    lo: &[f32],
+    hi: &[f32],
+) {
+    let put = |o: &mut f32, v: f32| {
+        if ADD {
+            *o += v;
+        } else {
+            *o = v;
+        }
+    };
+    let pairs = out.len().min(w.len()) / 2;
+    let (paired, tail) = out.split_at_mut(2 * pairs);
+    for (cc, (o, w)) in paired
+        .chunks_exact_mut(2)
+        .zip(w.chunks_exact(2))
+        .enumerate()
+    {
+        let mut even = w[0][0] * lo[cc];
+        let mut odd = w[1][0] * lo[cc] + w[1][1] * lo[cc + 1];
+        if HI {
+            even += w[0][2] * hi[cc];
+            odd += w[1][2] * hi[cc];
+            odd += w[1][3] * hi[cc + 1];
+        }
+        put(&mut o[0], even);
+        put(&mut o[1], odd);
+    }
+    // An odd width ends on an even column.
+    if let (Some(o), Some(w)) = (tail.first_mut(), w.get(2 * pairs)) {
+        let mut even = w[0] * lo[pairs];
+        if HI {
+            even += w[2] * hi[pairs];
+        }
+        put(o, even);
     }
 }
 
