@@ -1198,8 +1198,11 @@ fn corners<'a>(st: &'a Stencil<f32>, x: &'a [f32], k0: usize) -> [&'a [f32]; 8] 
 }
 
 /// Rows of one colour solved together: their Thomas recurrences are latency-bound, and
-/// independent chains overlap.
-const ROW_GROUP: usize = 2;
+/// independent chains overlap. At 512² a level's row passes (both colours) took 1.00 ms with
+/// 2, 0.64 ms with 4 and 0.59 ms with 8 rows at a time (the same answer). Compiling the sweep
+/// for AVX-512 (`simd::widest`) made it slower (1.49 against 1.39 ms): it is bound by memory and
+/// by the recurrences, not by the lanes.
+const ROW_GROUP: usize = 8;
 
 /// Solves the rows `colour, colour + 2, ...` exactly, the other rows held: [`ROW_GROUP`] rows
 /// of the colour at a time, the last few one by one.
