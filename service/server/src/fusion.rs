@@ -176,7 +176,16 @@ impl FusionWorker {
                 let mut carried: Option<RegionalOutcome> = None;
                 // Egress outcomes on the regional map, which changes with every few fusions.
                 let mut egress_cache = EgressCache::new();
-                while let Ok(job) = job_rx.recv() {
+                // A job that arrived while the egress was being prepared.
+                let mut pending: Option<FusionJob> = None;
+                loop {
+                    let job = match pending.take() {
+                        Some(job) => job,
+                        None => match job_rx.recv() {
+                            Ok(job) => job,
+                            Err(_) => break,
+                        },
+                    };
                     let solve_regional = |inputs: FusionInputs, map: &mut Option<FusedDem>| {
                         let start = Instant::now();
                         let result = inputs.solve();
@@ -261,12 +270,18 @@ impl FusionWorker {
                         // the time before the next fusion, rather than on its path.
                         if let (Some(job), Some(map)) = (&hazard, &regional_map) {
                             let start = Instant::now();
+                            // It gives way as soon as the next fusion is submitted.
                             let planned = egress_cache.prepare(
                                 &map.elevation_m,
                                 &map.geometry,
                                 &job.rover,
-                                job.egress_m,
-                                None,
+                                (job.egress_m, None),
+                                || {
+                                    if pending.is_none() {
+                                        pending = job_rx.try_recv().ok();
+                                    }
+                                    pending.is_some()
+                                },
                             );
                             tracing::debug!(
                                 planned = ?planned,

@@ -127,27 +127,42 @@ impl EgressCache {
     }
 
     /// Plans, on `map` (its own cache is not used), the starts under the positions the latest
-    /// assessment checked that it does not hold yet: run when the egress map changes, so
-    /// that the next assessment's checks are answered at once. Returns how many it planned.
+    /// assessment checked and the cells around them (a site moves by a cell or so between
+    /// fusions), those it does not hold yet: run when the egress map changes, so that the
+    /// next assessment's checks are answered at once. It stops before any plan for which
+    /// `stop` says so (work waiting: what it has not planned is planned when checked). Returns
+    /// how many it planned.
     pub fn prepare(
         &mut self,
         elevation_m: &[f32],
         geometry: &GridGeometry,
         rover: &RoverModel,
-        egress_m: f64,
-        objective_m: Option<(f64, f64)>,
+        (egress_m, objective_m): (f64, Option<(f64, f64)>),
+        mut stop: impl FnMut() -> bool,
     ) -> Result<usize, EgressError> {
         let request = egress_request(egress_m, objective_m);
         let mut planner = Planner::new(elevation_m, geometry, rover)?;
         planner.set_heuristic_weight(EGRESS_HEURISTIC_WEIGHT)?;
         self.bind(elevation_m, geometry, rover, &request);
         let mut planned = 0;
-        for &(east_m, north_m) in &self.recent_m {
-            let Some(start) = geometry.cell_of(east_m, north_m) else {
-                continue;
-            };
+        // The checked cells first, then their neighbours.
+        let checked: Vec<(usize, usize)> = self
+            .recent_m
+            .iter()
+            .filter_map(|&(east_m, north_m)| geometry.cell_of(east_m, north_m))
+            .collect();
+        let around = checked.iter().flat_map(|&(row, col)| {
+            NEIGHBOURS.iter().filter_map(move |&(dr, dc)| {
+                let (r, c) = (row.checked_add_signed(dr)?, col.checked_add_signed(dc)?);
+                (r < geometry.rows && c < geometry.cols).then_some((r, c))
+            })
+        });
+        for start in checked.iter().copied().chain(around) {
             if self.outcomes.contains_key(&start) || self.outcomes.len() >= EGRESS_CACHE_MAX {
                 continue;
+            }
+            if stop() {
+                break;
             }
             if let Ok(plan) = planner.plan(start, &request) {
                 self.outcomes.insert(start, planned_egress(plan));
@@ -157,6 +172,18 @@ impl EgressCache {
         Ok(planned)
     }
 }
+
+/// The 8 cells around a cell.
+const NEIGHBOURS: [(isize, isize); 8] = [
+    (-1, -1),
+    (-1, 0),
+    (-1, 1),
+    (0, -1),
+    (0, 1),
+    (1, -1),
+    (1, 0),
+    (1, 1),
+];
 
 /// A plan as a site's egress.
 fn planned_egress(plan: crate::planning::EgressPlan) -> Egress {
@@ -448,8 +475,14 @@ mod tests {
         // Prepared on a new map, the next assessment's checks are all answered.
         let mut newer = z_wide.clone();
         newer[1] -= 0.25;
-        let planned = cache.prepare(&newer, &wide, &rover, 100.0, None).unwrap();
-        assert_eq!(planned, moved.egress_checks);
+        // Stopped at once, it plans nothing.
+        let none = cache.prepare(&newer, &wide, &rover, (100.0, None), || true);
+        assert_eq!(none.unwrap(), 0);
+        let planned = cache
+            .prepare(&newer, &wide, &rover, (100.0, None), || false)
+            .unwrap();
+        // The checked starts and the cells around them.
+        assert!(planned > moved.egress_checks, "{planned}");
         let hits = cache.hits;
         let prepared = run(&newer, Some(&mut cache));
         assert_eq!(cache.hits, hits + prepared.egress_checks);
