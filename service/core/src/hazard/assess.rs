@@ -117,15 +117,6 @@ impl EgressCache {
         }
     }
 
-    /// Outcomes kept (for the map last bound).
-    pub fn len(&self) -> usize {
-        self.outcomes.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.outcomes.is_empty()
-    }
-
     /// Plans, on `map` (its own cache is not used), the starts under the positions the latest
     /// assessment checked and the cells around them (a site moves by a cell or so between
     /// fusions), those it does not hold yet: run when the egress map changes, so that the

@@ -1691,19 +1691,26 @@ mod tests {
         assert!(worst < 1e-2, "{worst}");
     }
 
+    /// `n` pseudo-random values in [0, 1) from `seed`.
+    fn noise(n: usize, seed: u64) -> Vec<f32> {
+        let mut state = seed;
+        (0..n)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                (state >> 40) as f32 / (1u64 << 24) as f32
+            })
+            .collect()
+    }
+
     #[test]
     fn the_fused_map_does_not_depend_on_the_solver_threads() {
         let mut d = dem(config(96, 1.0));
         d.add_points(1, &sample(&d, 5, |e, n| 5.0 * (e * 0.05).sin() + 0.02 * n));
         let mut inputs = d.fusion_inputs().unwrap_or_else(|e| panic!("{e}"));
         // A textured image, so that the edge weights vary and there are islands.
-        let mut state = 3u64;
-        let image = (0..inputs.count.len())
-            .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
-                let v = (state >> 40) as f32 / (1u64 << 24) as f32;
-                if v > 0.9 { 1.0 } else { v }
-            })
+        let image = noise(inputs.count.len(), 3)
+            .into_iter()
+            .map(|v| if v > 0.9 { 1.0 } else { v })
             .collect();
         inputs.image = Some(image);
         let solve = |threads| {
@@ -1737,13 +1744,9 @@ mod tests {
         let surface = |e: f64, n: f64| 5.0 * (e * 0.05).sin() + 3.0 * (n * 0.07).cos() + 0.02 * e;
         d.add_points(1, &sample(&d, 10, surface));
         let mut inputs = d.fusion_inputs().unwrap_or_else(|e| panic!("{e}"));
-        let mut state = 3u64;
-        let image: Vec<f32> = (0..inputs.count.len())
-            .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
-                let v = (state >> 40) as f32 / (1u64 << 24) as f32;
-                if v > 0.95 { 1.0 } else { 0.3 + 0.4 * v }
-            })
+        let image: Vec<f32> = noise(inputs.count.len(), 3)
+            .into_iter()
+            .map(|v| if v > 0.95 { 1.0 } else { 0.3 + 0.4 * v })
             .collect();
         inputs.image = Some(image);
         let cold = inputs.solve().unwrap_or_else(|e| panic!("{e}"));

@@ -150,8 +150,8 @@ pub struct Options {
     pub full_multigrid: bool,
     /// Solve the finest level's islands whole in each cycle (see `Islands`).
     pub islands: bool,
-    /// Threads the set-up and the cycle may use (at least 1). The answer does not depend on
-    /// it, bit for bit.
+    /// Threads the set-up may use (at least 1; the cycle runs on one). The answer does not
+    /// depend on it, bit for bit.
     pub threads: usize,
 }
 
