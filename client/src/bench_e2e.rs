@@ -14,8 +14,10 @@
 //!
 //! The service gets the simulator's orbital map of the scenario as its regional prior (a
 //! GeoTIFF written to a temporary directory), as `pinpointd --demo` does, so that the default
-//! 500 m egress has sites. The simulated acquisition runs on its own thread and runtime, so
-//! that its rendering does not delay the query clients.
+//! 500 m egress has sites. Every frame is rendered before the runs start
+//! ([`simulate::render`]) and replayed on a thread and runtime of its own: on the real lander
+//! the acquisition processes pass sensor data on and render no world, so the feed takes no
+//! compute from the service or the query clients on these same cores.
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
@@ -377,7 +379,7 @@ async fn sink(via: &str, prefix: &str, url: &str) -> Result<Sink, String> {
 /// Feeds the scenario on a thread of its own (with its own runtime), so that the simulator's
 /// rendering does not hold up this runtime's tasks.
 fn feed(
-    config: DemoConfig,
+    frames: Arc<[simulate::Rendered]>,
     duration_s: f64,
     pace: Pace,
     via: String,
@@ -391,7 +393,7 @@ fn feed(
             .map_err(|e| format!("feed runtime: {e}"))?;
         runtime.block_on(async move {
             let sink = sink(&via, &prefix, &url).await?;
-            simulate::run(config, duration_s, pace, sink)
+            simulate::run(simulate::Frames::Rendered(frames), duration_s, pace, sink)
                 .await
                 .map_err(|e| e.to_string())
         })
@@ -427,6 +429,8 @@ struct RunSpec<'a> {
     service_config: &'a Path,
     via: &'a str,
     config: &'a DemoConfig,
+    /// The scenario's frames, rendered beforehand.
+    frames: &'a Arc<[simulate::Rendered]>,
     duration_s: f64,
 }
 
@@ -440,7 +444,7 @@ async fn nominal_run(spec: &RunSpec<'_>, args: &E2eArgs) -> Result<Value, String
         .await
         .map_err(|e| e.to_string())?;
     let feeding = feed(
-        spec.config.clone(),
+        spec.frames.clone(),
         spec.duration_s,
         Pace::Realtime,
         spec.via.to_owned(),
@@ -517,7 +521,7 @@ async fn throughput_run(spec: &RunSpec<'_>) -> Result<Value, String> {
         .map_err(|e| e.to_string())?;
     let before = accepted_total(&mut client).await?;
     let report = join_feed(feed(
-        spec.config.clone(),
+        spec.frames.clone(),
         spec.duration_s,
         Pace::Fast,
         spec.via.to_owned(),
@@ -561,6 +565,9 @@ async fn load_run(spec: &RunSpec<'_>, factor: f64) -> Result<Value, String> {
         lidar.rows = LOAD_LIDAR_SIDE;
         lidar.cols = LOAD_LIDAR_SIDE;
     }
+    let frames: Arc<[simulate::Rendered]> = simulate::render(config, spec.duration_s)
+        .map_err(|e| e.to_string())?
+        .into();
     let prefix = format!("bench-e2e-{}-load", std::process::id());
     let service = Service::start(spec.bin, spec.service_config, &prefix)?;
     let url = service.grpc_url();
@@ -569,7 +576,7 @@ async fn load_run(spec: &RunSpec<'_>, factor: f64) -> Result<Value, String> {
         .map_err(|e| e.to_string())?;
     let pid = service.child.id();
     let feeding = feed(
-        config,
+        frames,
         spec.duration_s,
         Pace::Realtime,
         "shm".to_owned(),
@@ -717,11 +724,15 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
     }
     let dir = tempfile::tempdir().map_err(|e| format!("temporary directory: {e}"))?;
     let service_config = service_config(dir.path(), &config)?;
+    let frames: Arc<[simulate::Rendered]> = simulate::render(config.clone(), duration_s)
+        .map_err(|e| e.to_string())?
+        .into();
     let spec = |via| RunSpec {
         bin: &bin,
         service_config: &service_config,
         via,
         config: &config,
+        frames: &frames,
         duration_s,
     };
     let shm = nominal_run(&spec("shm"), args).await?;
@@ -767,7 +778,7 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
             "Site queries: N tasks sharing one gRPC channel, together at query_rate_hz, from the first site until the feed ends; every answer timed.",
             "The load run flies the flash LIDAR at 128 x 128 (16384 returns a frame; the demo's is 64 x 64): lidar_16k_to_dem_p99_ms is its dem_lidar p99 (stripe frames of 121 returns are in the same histogram).",
             "peak_rss_mb = VmHWM of the nominal runs' pinpointd. The load run samples VmRSS every 0.5 s; growth = (max after warm-up - value at warm-up) / value at warm-up, end growth the same with the last sample, warm-up = the first quarter of the run; rss_max_mb_per_5s is the series.",
-            "The simulated acquisition runs in this process on the same 2 cores as pinpointd and the query clients."
+            "The simulated acquisition's frames are rendered before the runs and replayed by this process on the same 2 cores as pinpointd and the query clients (until 2026-12-14 they were rendered live, at about 0.1 core on average and in bursts)."
         ],
     }))
 }

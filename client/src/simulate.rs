@@ -120,18 +120,83 @@ const FAST_STEP_NS: u64 = 10_000_000;
 /// Wall-clock tick in real-time mode.
 const REALTIME_TICK: Duration = Duration::from_millis(5);
 
-/// Runs `config` for `duration_s` of mission time into `sink`.
+/// Where a run's frames come from.
+#[derive(Debug)]
+pub enum Frames {
+    /// Rendered by the simulator as mission time reaches them (`pinpoint simulate`).
+    Live(Box<DemoConfig>),
+    /// Rendered beforehand by [`render`], in time order: a replay spends no time rendering, so
+    /// that a benchmark's feed does not take the service's cores (see `bench_e2e`).
+    Rendered(std::sync::Arc<[Rendered]>),
+}
+
+/// A frame rendered beforehand: its mission time, ns, and its wire form.
+#[derive(Debug, Clone)]
+pub struct Rendered {
+    pub t_ns: u64,
+    pub frame: v1::SensorFrame,
+}
+
+/// Every frame of `config` up to `duration_s` of mission time, in time order.
+pub fn render(config: DemoConfig, duration_s: f64) -> Result<Vec<Rendered>, SimulateError> {
+    let end_ns = end_ns(duration_s)?;
+    let mut sim = DemoSim::new(config);
+    let mut frames: Vec<Rendered> = sim
+        .frames_until(end_ns)
+        .iter()
+        .map(|f| Rendered {
+            t_ns: f.header.t_ns,
+            frame: frame_to_wire(f),
+        })
+        .collect();
+    // The simulator gives them channel by channel; a replay takes them by time.
+    frames.sort_by_key(|r| r.t_ns);
+    Ok(frames)
+}
+
+fn end_ns(duration_s: f64) -> Result<u64, SimulateError> {
+    if duration_s.is_finite() && duration_s > 0.0 {
+        Ok((duration_s * 1e9) as u64)
+    } else {
+        Err(SimulateError::BadDuration(duration_s))
+    }
+}
+
+/// The frames of a run up to a mission time, as [`Frames`] gives them.
+enum Source {
+    Live(Box<DemoSim>),
+    Rendered {
+        frames: std::sync::Arc<[Rendered]>,
+        next: usize,
+    },
+}
+
+impl Source {
+    fn until(&mut self, t_ns: u64) -> Vec<v1::SensorFrame> {
+        match self {
+            Source::Live(sim) => sim.frames_until(t_ns).iter().map(frame_to_wire).collect(),
+            Source::Rendered { frames, next } => {
+                let rest = frames.get(*next..).unwrap_or_default();
+                let ready = rest.partition_point(|r| r.t_ns <= t_ns);
+                *next += ready;
+                rest.iter().take(ready).map(|r| r.frame.clone()).collect()
+            }
+        }
+    }
+}
+
+/// Runs `frames` for `duration_s` of mission time into `sink`.
 pub async fn run(
-    config: DemoConfig,
+    frames: Frames,
     duration_s: f64,
     pace: Pace,
     sink: Sink,
 ) -> Result<SimulateReport, SimulateError> {
-    if !(duration_s.is_finite() && duration_s > 0.0) {
-        return Err(SimulateError::BadDuration(duration_s));
-    }
-    let end_ns = (duration_s * 1e9) as u64;
-    let mut sim = DemoSim::new(config);
+    let end_ns = end_ns(duration_s)?;
+    let mut source = match frames {
+        Frames::Live(config) => Source::Live(Box::new(DemoSim::new(*config))),
+        Frames::Rendered(frames) => Source::Rendered { frames, next: 0 },
+    };
     let start = Instant::now();
     let mut report = SimulateReport::default();
     let (grpc_tx, grpc_task) = match &sink {
@@ -152,8 +217,7 @@ pub async fn run(
             }
             Pace::Fast => t_ns.saturating_add(FAST_STEP_NS).min(end_ns),
         };
-        for frame in sim.frames_until(t_ns) {
-            let wire = frame_to_wire(&frame);
+        for wire in source.until(t_ns) {
             report.frames += 1;
             report.wire_bytes += prost::Message::encoded_len(&wire) as u64;
             match &mut sink {
@@ -202,4 +266,65 @@ pub async fn run(
     report.sim_time_s = t_ns as f64 * 1e-9;
     report.wall_time_s = start.elapsed().as_secs_f64();
     Ok(report)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use std::sync::{Arc, Mutex};
+
+    /// A JSON-lines sink whose bytes the test can read back.
+    #[derive(Clone, Default)]
+    struct Shared(Arc<Mutex<Vec<u8>>>);
+
+    impl Write for Shared {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.0.lock().unwrap().extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    fn lines(frames: Frames, duration_s: f64) -> (SimulateReport, Vec<String>) {
+        let out = Shared::default();
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let report = runtime
+            .block_on(run(
+                frames,
+                duration_s,
+                Pace::Fast,
+                Sink::Jsonl(Box::new(out.clone())),
+            ))
+            .unwrap();
+        let text = String::from_utf8(out.0.lock().unwrap().clone()).unwrap();
+        let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
+        lines.sort();
+        (report, lines)
+    }
+
+    #[test]
+    fn a_rendered_replay_sends_the_frames_the_live_run_sends() {
+        let config = DemoConfig::default();
+        let duration_s = 1.5;
+        let rendered = render(config.clone(), duration_s).unwrap();
+        assert!(rendered.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));
+        let (live, live_lines) = lines(Frames::Live(Box::new(config)), duration_s);
+        let (replay, replay_lines) = lines(Frames::Rendered(rendered.into()), duration_s);
+        assert!(live.frames > 100, "{} frames", live.frames);
+        assert_eq!(replay.frames, live.frames);
+        assert_eq!(replay.wire_bytes, live.wire_bytes);
+        assert_eq!(replay_lines, live_lines);
+    }
+
+    #[test]
+    fn a_bad_duration_is_named() {
+        let err = render(DemoConfig::default(), f64::NAN).unwrap_err();
+        assert!(err.to_string().contains("--duration-s"), "{err}");
+    }
 }

@@ -991,15 +991,18 @@ async fn simulate(
     };
     let to_stdout = via == "jsonl:-";
     let pace = if fast { Pace::Fast } else { Pace::Realtime };
-    let report = simulate::run(config, duration_s, pace, sink)
-        .await
-        .map_err(|e| match e {
-            SimulateError::Client(c) => Failure::from(c),
-            SimulateError::BadDuration(_) | SimulateError::UnknownScenario(_) => {
-                fail(2, e.to_string())
-            }
-            other => fail(1, other.to_string()),
-        })?;
+    let report = simulate::run(
+        simulate::Frames::Live(Box::new(config)),
+        duration_s,
+        pace,
+        sink,
+    )
+    .await
+    .map_err(|e| match e {
+        SimulateError::Client(c) => Failure::from(c),
+        SimulateError::BadDuration(_) | SimulateError::UnknownScenario(_) => fail(2, e.to_string()),
+        other => fail(1, other.to_string()),
+    })?;
     let summary = format!(
         "simulated {:.1} s of {scenario} (seed {seed}) in {:.1} s: {} frames",
         report.sim_time_s, report.wall_time_s, report.frames
