@@ -1063,6 +1063,8 @@ impl FusionInputs {
         }
         let options = boxmg::Options {
             threads: self.threads,
+            // A warm start's residual is mostly the new readings: see the option.
+            warm_full_multigrid: true,
             ..boxmg::Options::default()
         };
         let mut mg = boxmg::Multigrid::with_options(&system, options);

@@ -148,6 +148,13 @@ pub struct Options {
     pub w_cycle: bool,
     /// Start a cold solve from full multigrid (else from zero).
     pub full_multigrid: bool,
+    /// Correct a warm start by one full-multigrid pass on its residual equation
+    /// (`A e = b − A x₀`, then `x₀ + e`) before CG. It pays where the new data dominate the
+    /// start's residual and are local, as in the rolling DEM (measured in `pinpointd --demo`,
+    /// alternating fusions in one run: 2.9 → 1.2 CG iterations, the solve's iterative part
+    /// 42 → 39 ms at 512²); after a small, spread update (`pinpoint bench fusion`'s warm case)
+    /// it saves one iteration of five and costs more than that.
+    pub warm_full_multigrid: bool,
     /// Solve the finest level's islands whole in each cycle (see `Islands`).
     pub islands: bool,
     /// Threads the set-up may use (at least 1; the cycle runs on one). The answer does not
@@ -163,6 +170,7 @@ impl Default for Options {
             alternating: true,
             w_cycle: false,
             full_multigrid: true,
+            warm_full_multigrid: false,
             islands: true,
             threads: 1,
         }
@@ -1938,6 +1946,9 @@ pub fn solve_with(
             for (x, v) in x.iter_mut().zip(x0) {
                 *x = v - offset;
             }
+            if mg.options.warm_full_multigrid {
+                correct_by_full_multigrid(mg, system, &b, &mut x);
+            }
         }
         None if mg.options.full_multigrid => mg.full_multigrid(&b, &mut x),
         None => {}
@@ -1996,11 +2007,26 @@ pub fn solve_with(
     })
 }
 
+/// `x += e` with `e` the full-multigrid answer of `A e = b − A x` (see
+/// [`Options::warm_full_multigrid`]).
+fn correct_by_full_multigrid(mg: &mut Multigrid, system: &MrfSystem, b: &[f64], x: &mut [f64]) {
+    let mut r = vec![0.0; x.len()];
+    system.apply(x, &mut r);
+    for (ri, bi) in r.iter_mut().zip(b) {
+        *ri = bi - *ri;
+    }
+    let mut e = vec![0.0; x.len()];
+    mg.full_multigrid(&r, &mut e);
+    for (x, e) in x.iter_mut().zip(&e) {
+        *x += e;
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::panic)]
 mod tests {
     use super::super::test_support::sample;
-    use super::super::{PaperParams, multigrid};
+    use super::super::{PaperParams, Reading, multigrid};
     use super::*;
 
     /// A textured image: smooth shading times per-pixel noise, some of it dark.
@@ -2109,6 +2135,51 @@ mod tests {
         let amg = multigrid::solve(&system, None, 1e-10, 500).unwrap_or_else(|e| panic!("{e}"));
         let tight = solve(&system, None, 1e-10, 500).unwrap_or_else(|e| panic!("{e}"));
         assert!(max_diff(&amg.elevation_m, &tight.elevation_m) < 1e-3);
+    }
+
+    #[test]
+    fn a_full_multigrid_correction_of_a_warm_start_saves_iterations_after_a_new_stripe() {
+        let (rows, cols) = (128, 128);
+        let surface = |r: f64, c: f64| (r * 0.1).sin() * 5.0 + c * 0.05;
+        let readings = sample(rows, cols, 9, surface);
+        let img = image(rows, cols);
+        let params = PaperParams::default();
+        let system = MrfSystem::paper(rows, cols, &readings, Some(&img), &params)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let before = solve(&system, None, 1e-6, 200).unwrap_or_else(|e| panic!("{e}"));
+        // A scan across the map: a stripe of new readings, 0.3 m above the old surface.
+        let mut more = readings.clone();
+        for c in (0..cols).step_by(2) {
+            for r in 60..64 {
+                more.push(Reading {
+                    row: r,
+                    col: c,
+                    elevation_m: surface(r as f64, c as f64) + 0.3,
+                });
+            }
+        }
+        let system = MrfSystem::paper(rows, cols, &more, Some(&img), &params)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let warm = |correct: bool| {
+            let options = Options {
+                warm_full_multigrid: correct,
+                ..Options::default()
+            };
+            let mut mg = Multigrid::with_options(&system, options);
+            solve_with(&mut mg, &system, Some(&before.elevation_m), 1e-6, 200)
+                .unwrap_or_else(|e| panic!("{e}"))
+        };
+        let (plain, corrected) = (warm(false), warm(true));
+        assert!(plain.converged && corrected.converged);
+        assert!(
+            corrected.iterations < plain.iterations,
+            "{} iterations with the correction, {} without",
+            corrected.iterations,
+            plain.iterations
+        );
+        let tight = solve(&system, None, 1e-10, 500).unwrap_or_else(|e| panic!("{e}"));
+        assert!(max_diff(&corrected.elevation_m, &tight.elevation_m) < 1e-3);
+        assert!(max_diff(&plain.elevation_m, &tight.elevation_m) < 1e-3);
     }
 
     #[test]
@@ -2285,7 +2356,7 @@ mod tests {
     fn a_patch_of_saturated_pixels_is_an_island_and_solved_whole() {
         let (rows, cols) = (24, 26);
         // Sparse readings (one in 49 cells), none on the patch.
-        let readings: Vec<super::super::Reading> = sample(rows, cols, 7, |r, c| 0.3 * r - 0.2 * c)
+        let readings: Vec<Reading> = sample(rows, cols, 7, |r, c| 0.3 * r - 0.2 * c)
             .into_iter()
             .filter(|r| !(9..=12).contains(&r.row))
             .collect();
