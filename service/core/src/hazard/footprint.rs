@@ -769,15 +769,29 @@ pub fn relief(
             }
             // Heights relative to the centre's.
             let (sz, sxz, syz) = (sz - n * zi, sxz - zi * sx, syz - zi * sy);
-            let m = nalgebra::Matrix3::new(n, sx, sy, sx, sxx, sxy, sy, sxy, syy);
-            let rhs = nalgebra::Vector3::new(sz, sxz, syz);
-            if let Some(sol) = m.lu().solve(&rhs) {
-                // The plane at the centre, relative to the centre's height: relief = −c.
-                out[row * cols + col] = (-sol[0]) as f32;
+            // The plane at the centre, relative to the centre's height: relief = −c.
+            if let Some(c) = plane_at_centre([n, sx, sy, sxx, sxy, syy], [sz, sxz, syz]) {
+                out[row * cols + col] = (-c) as f32;
             }
         }
     }
     Ok(out)
+}
+
+/// The first unknown `c` of the least-squares plane's normal equations
+/// `[n sx sy; sx sxx sxy; sy sxy syy] (c, gx, gy) = (sz, sxz, syz)`, by Cramer's rule (the
+/// matrix's entries are sums of small integers, exact in f64); None when the cells are
+/// collinear (the matrix singular).
+#[inline]
+fn plane_at_centre([n, sx, sy, sxx, sxy, syy]: [f64; 6], [sz, sxz, syz]: [f64; 3]) -> Option<f64> {
+    // Cofactors of the first column (the matrix is symmetric).
+    let c0 = sxx * syy - sxy * sxy;
+    let c1 = sxy * sy - sx * syy;
+    let c2 = sx * sxy - sxx * sy;
+    let det = n * c0 + sx * c1 + sy * c2;
+    // Up to rounding, det is 0 only for collinear cells; the scale is that of its terms.
+    let scale = n.abs() * c0.abs() + sx.abs() * c1.abs() + sy.abs() * c2.abs();
+    (det.abs() > 1e-12 * scale).then(|| (sz * c0 + sxz * c1 + syz * c2) / det)
 }
 
 /// Per-row prefix sums (cols + 1 entries a row) over the known cells of 1, col, col², z and

@@ -220,7 +220,10 @@ pub fn select(
         let margin = ((f64::from(layers.hazard_distance_m[i]) - keep_out)
             / lander.footprint_radius_m)
             .clamp(0.0, 1.0);
-        let to_target = 1.0 - ((x - target.0).hypot(y - target.1) / half_diagonal).min(1.0);
+        // Not `hypot` (a libm call, 3x the time of the rest of this line): the offsets are
+        // map distances, far from overflow.
+        let (dx, dy) = (x - target.0, y - target.1);
+        let to_target = 1.0 - ((dx * dx + dy * dy).sqrt() / half_diagonal).min(1.0);
         let slope = (1.0 - tilt_deg / lander.max_tilt_deg).clamp(0.0, 1.0);
         let rough = (1.0 - f64::from(layers.fit.rms_m[i]) / lander.max_step_m).clamp(0.0, 1.0);
         let safety = f64::from(layers.safety[i]);
