@@ -39,6 +39,9 @@ const REGIONAL_CELL_M: f64 = 4.0;
 const REGIONAL_HALF_SIDE_M: f64 = 384.0 * 4.0 / 2.0;
 /// The load run's flash LIDAR side (16384 returns a frame).
 const LOAD_LIDAR_SIDE: usize = 128;
+/// The longest `--duration-s`: five runs of it in real time, the frames of each rendered
+/// beforehand into memory (the load run's about 0.5 MB a second of mission time).
+const MAX_DURATION_S: f64 = 600.0;
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -565,9 +568,10 @@ async fn load_run(spec: &RunSpec<'_>, factor: f64) -> Result<Value, String> {
         lidar.rows = LOAD_LIDAR_SIDE;
         lidar.cols = LOAD_LIDAR_SIDE;
     }
-    let frames: Arc<[simulate::Rendered]> = simulate::render(config, spec.duration_s)
-        .map_err(|e| e.to_string())?
-        .into();
+    let frames: Arc<[simulate::Rendered]> =
+        simulate::render(config, spec.duration_s, simulate::RENDER_LIMIT_BYTES)
+            .map_err(|e| e.to_string())?
+            .into();
     let prefix = format!("bench-e2e-{}-load", std::process::id());
     let service = Service::start(spec.bin, spec.service_config, &prefix)?;
     let url = service.grpc_url();
@@ -691,10 +695,12 @@ pub fn check(args: &E2eArgs) -> Result<(), String> {
         ));
     }
     if let Some(d) = args.duration_s
-        && !(d.is_finite() && d > 0.0)
+        && !(d.is_finite() && d > 0.0 && d <= MAX_DURATION_S)
     {
         return Err(format!(
-            "--duration-s must be a positive number of seconds, got {d}"
+            "--duration-s must be a positive number of seconds up to {MAX_DURATION_S} (each of \
+             the five runs feeds it in real time, from frames rendered beforehand in memory), \
+             got {d}"
         ));
     }
     Ok(())
@@ -724,9 +730,10 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
     }
     let dir = tempfile::tempdir().map_err(|e| format!("temporary directory: {e}"))?;
     let service_config = service_config(dir.path(), &config)?;
-    let frames: Arc<[simulate::Rendered]> = simulate::render(config.clone(), duration_s)
-        .map_err(|e| e.to_string())?
-        .into();
+    let frames: Arc<[simulate::Rendered]> =
+        simulate::render(config.clone(), duration_s, simulate::RENDER_LIMIT_BYTES)
+            .map_err(|e| e.to_string())?
+            .into();
     let spec = |via| RunSpec {
         bin: &bin,
         service_config: &service_config,
@@ -808,5 +815,23 @@ mod tests {
         let v = hist_summary_against(&empty, 0.1, "over");
         assert_eq!(v["over"], 0);
         assert!(v["max_bucket_ms"].is_null());
+    }
+
+    #[test]
+    fn a_duration_beyond_what_is_rendered_beforehand_is_refused() {
+        let args = |d: f64| E2eArgs {
+            pinpointd: None,
+            duration_s: Some(d),
+            clients: 1,
+            query_rate_hz: 10.0,
+            load_factor: 0.0,
+        };
+        assert!(check(&args(MAX_DURATION_S)).is_ok());
+        for d in [MAX_DURATION_S + 1.0, 0.0, f64::NAN, f64::INFINITY] {
+            let err = check(&args(d))
+                .err()
+                .unwrap_or_else(|| panic!("{d} accepted"));
+            assert!(err.contains("--duration-s"), "{err}");
+        }
     }
 }

@@ -69,6 +69,15 @@ pub enum SimulateError {
     Scenario { file: String, detail: String },
     #[error("--duration-s must be a positive number of seconds, got {0}")]
     BadDuration(f64),
+    #[error(
+        "the frames of {duration_s} s of mission time exceed the {limit_mb} MB rendered beforehand \
+         (reached at {reached_s:.1} s); use a shorter --duration-s"
+    )]
+    TooLong {
+        duration_s: f64,
+        limit_mb: u64,
+        reached_s: f64,
+    },
     #[error(transparent)]
     Client(#[from] ClientError),
     #[error("shared memory: {0}")]
@@ -137,19 +146,42 @@ pub struct Rendered {
     pub frame: v1::SensorFrame,
 }
 
-/// Every frame of `config` up to `duration_s` of mission time, in time order.
-pub fn render(config: DemoConfig, duration_s: f64) -> Result<Vec<Rendered>, SimulateError> {
+/// The most protobuf bytes [`render`] keeps: a safety net (the demo scenario's 70 s are about
+/// 20 MB; `bench e2e`'s load run, at twice the rates with a 16k-return LIDAR, about 0.5 MB a
+/// second of mission time, 3 times the nominal frames over the same first 20 s).
+pub const RENDER_LIMIT_BYTES: u64 = 4 << 30;
+
+/// Every frame of `config` up to `duration_s` of mission time, in time order; an error when
+/// they would take more than `limit_bytes` as protobuf.
+pub fn render(
+    config: DemoConfig,
+    duration_s: f64,
+    limit_bytes: u64,
+) -> Result<Vec<Rendered>, SimulateError> {
     let end_ns = end_ns(duration_s)?;
     let mut sim = DemoSim::new(config);
-    let mut frames: Vec<Rendered> = sim
-        .frames_until(end_ns)
-        .iter()
-        .map(|f| Rendered {
-            t_ns: f.header.t_ns,
-            frame: frame_to_wire(f),
-        })
-        .collect();
-    // The simulator gives them channel by channel; a replay takes them by time.
+    let mut frames: Vec<Rendered> = Vec::new();
+    let (mut bytes, mut t_ns) = (0u64, 0u64);
+    // A simulated second at a time, so that a run too long for memory stops early.
+    while t_ns < end_ns {
+        t_ns = t_ns.saturating_add(1_000_000_000).min(end_ns);
+        for f in sim.frames_until(t_ns) {
+            let frame = frame_to_wire(&f);
+            bytes += prost::Message::encoded_len(&frame) as u64;
+            frames.push(Rendered {
+                t_ns: f.header.t_ns,
+                frame,
+            });
+        }
+        if bytes > limit_bytes {
+            return Err(SimulateError::TooLong {
+                duration_s,
+                limit_mb: limit_bytes >> 20,
+                reached_s: t_ns as f64 * 1e-9,
+            });
+        }
+    }
+    // The simulator gives each step's frames channel by channel; a replay takes them by time.
     frames.sort_by_key(|r| r.t_ns);
     Ok(frames)
 }
@@ -269,7 +301,7 @@ pub async fn run(
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
+#[allow(clippy::unwrap_used, clippy::panic)]
 mod tests {
     use super::*;
     use std::sync::{Arc, Mutex};
@@ -312,7 +344,7 @@ mod tests {
     fn a_rendered_replay_sends_the_frames_the_live_run_sends() {
         let config = DemoConfig::default();
         let duration_s = 1.5;
-        let rendered = render(config.clone(), duration_s).unwrap();
+        let rendered = render(config.clone(), duration_s, RENDER_LIMIT_BYTES).unwrap();
         assert!(rendered.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));
         let (live, live_lines) = lines(Frames::Live(Box::new(config)), duration_s);
         let (replay, replay_lines) = lines(Frames::Rendered(rendered.into()), duration_s);
@@ -324,7 +356,17 @@ mod tests {
 
     #[test]
     fn a_bad_duration_is_named() {
-        let err = render(DemoConfig::default(), f64::NAN).unwrap_err();
+        let err = render(DemoConfig::default(), f64::NAN, RENDER_LIMIT_BYTES).unwrap_err();
         assert!(err.to_string().contains("--duration-s"), "{err}");
+    }
+
+    #[test]
+    fn a_run_too_long_for_memory_stops_early_with_the_reason() {
+        let err = render(DemoConfig::default(), 1e6, 1 << 20).unwrap_err();
+        let SimulateError::TooLong { reached_s, .. } = &err else {
+            panic!("{err}");
+        };
+        assert!(*reached_s < 10.0, "stopped at {reached_s} s");
+        assert!(err.to_string().contains("shorter --duration-s"), "{err}");
     }
 }
