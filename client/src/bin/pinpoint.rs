@@ -90,7 +90,7 @@ enum BenchCommand {
         /// The pinpointd binary (default: the one next to this executable).
         #[arg(long, value_name = "PATH")]
         pinpointd: Option<std::path::PathBuf>,
-        /// Mission time fed per run, s (default: the scenario's default duration).
+        /// Mission time fed per run, s, at most 600 (default: the scenario's default duration).
         #[arg(long, value_name = "S")]
         duration_s: Option<f64>,
         /// Concurrent GetLandingSite clients.
