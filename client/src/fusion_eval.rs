@@ -607,6 +607,41 @@ pub fn bench_fusion(seed: u64, python: Option<&Path>) -> Result<serde_json::Valu
         )
     });
     let warm = warm?;
+    // A scan's stripe of new readings (every other cell of 4 rows across the map, as the
+    // rolling DEM gets them), warm-started from the previous map, with and without the
+    // full-multigrid correction of the start (`boxmg::Options::warm_full_multigrid`).
+    let mut striped = readings.clone();
+    for row in 254..258 {
+        for col in (0..512).step_by(2) {
+            if let Some(&t) = case512.truth_m.get(row * 512 + col) {
+                striped.push(Reading {
+                    row,
+                    col,
+                    elevation_m: t,
+                });
+            }
+        }
+    }
+    let system3 = MrfSystem::paper(512, 512, &striped, Some(&case512.image), &params)?;
+    let stripe_warm = |correct: bool| {
+        timed_min(SOLVE_RUNS, || {
+            let options = boxmg::Options {
+                warm_full_multigrid: correct,
+                ..boxmg::Options::default()
+            };
+            let mut mg = boxmg::Multigrid::with_options(&system3, options);
+            boxmg::solve_with(
+                &mut mg,
+                &system3,
+                Some(&cold.elevation_m),
+                EXACT_TOLERANCE,
+                EXACT_MAX_ITERATIONS,
+            )
+        })
+    };
+    let (stripe, stripe_ms) = stripe_warm(false);
+    let (stripe_fmg, stripe_fmg_ms) = stripe_warm(true);
+    let (stripe, stripe_fmg) = (stripe?, stripe_fmg?);
 
     let init = paper_init(512, 512, &readings)?;
     let mut cd = init.clone();
@@ -650,6 +685,10 @@ pub fn bench_fusion(seed: u64, python: Option<&Path>) -> Result<serde_json::Valu
         "amg_512_cold_iterations": amg.iterations,
         "paper_exact_512_warm_ms": warm_ms,
         "paper_exact_512_warm_iterations": warm.iterations,
+        "stripe_warm_512_ms": stripe_ms,
+        "stripe_warm_512_iterations": stripe.iterations,
+        "stripe_warm_fmg_512_ms": stripe_fmg_ms,
+        "stripe_warm_fmg_512_iterations": stripe_fmg.iterations,
         "paper_exact_1024_cold_ms": cold1024_ms,
         "paper_exact_1024_cold_iterations": cold1024.iterations,
         "cd200_512_ms": cd_ms,
