@@ -351,6 +351,16 @@ mod tests {
         z
     }
 
+    /// The hazard input of `z` on `geometry`, with no variance and no sun.
+    fn unlit<'a>(z: &'a [f32], geometry: &'a GridGeometry) -> HazardInput<'a> {
+        HazardInput {
+            elevation_m: z,
+            geometry,
+            sigma_m: None,
+            suns: &[],
+        }
+    }
+
     /// A 48 m hazard window, and a 400 m egress map around it.
     fn window_and_wide() -> (GridGeometry, GridGeometry) {
         (
@@ -364,12 +374,7 @@ mod tests {
         // A 48 m hazard window cannot hold a 100 m drive; a 400 m egress map around it can.
         let (window, wide) = window_and_wide();
         let (z_window, z_wide) = (sample(&window), sample(&wide));
-        let input = HazardInput {
-            elevation_m: &z_window,
-            geometry: &window,
-            sigma_m: None,
-            suns: &[],
-        };
+        let input = unlit(&z_window, &window);
         let (lander, rover) = (LanderModel::default(), RoverModel::default());
         let request = SiteRequest {
             top_k: 1,
@@ -426,12 +431,7 @@ mod tests {
     fn kept_egress_outcomes_give_the_same_sites_and_a_new_map_replans() {
         let (window, wide) = window_and_wide();
         let (z_window, z_wide) = (sample(&window), sample(&wide));
-        let input = HazardInput {
-            elevation_m: &z_window,
-            geometry: &window,
-            sigma_m: None,
-            suns: &[],
-        };
+        let input = unlit(&z_window, &window);
         let (lander, rover) = (LanderModel::default(), RoverModel::default());
         let request = SiteRequest {
             top_k: 3,

@@ -1941,23 +1941,20 @@ pub fn solve_with(
         .map(|(k, z)| if *k > 0.0 { k * (z - offset) } else { 0.0 })
         .collect();
     let mut x = vec![0.0; n];
+    let mut r = vec![0.0; n];
     match initial {
         Some(x0) => {
             for (x, v) in x.iter_mut().zip(x0) {
                 *x = v - offset;
             }
             if mg.options.warm_full_multigrid {
-                correct_by_full_multigrid(mg, system, &b, &mut x);
+                correct_by_full_multigrid(mg, system, &b, &mut x, &mut r);
             }
         }
         None if mg.options.full_multigrid => mg.full_multigrid(&b, &mut x),
         None => {}
     }
-    let mut r = vec![0.0; n];
-    system.apply(&x, &mut r);
-    for (ri, bi) in r.iter_mut().zip(&b) {
-        *ri = bi - *ri;
-    }
+    residual_into(system, &x, &b, &mut r);
     let goal = tolerance * b_norm;
     let mut rnorm = dot(&r, &r).sqrt();
     let mut iterations = 0;
@@ -1993,10 +1990,7 @@ pub fn solve_with(
             }
         }
         // The true residual, not the recurrence's.
-        system.apply(&x, &mut r);
-        for (ri, bi) in r.iter_mut().zip(&b) {
-            *ri = bi - *ri;
-        }
+        residual_into(system, &x, &b, &mut r);
         rnorm = dot(&r, &r).sqrt();
     }
     Ok(Solution {
@@ -2007,16 +2001,26 @@ pub fn solve_with(
     })
 }
 
-/// `x += e` with `e` the full-multigrid answer of `A e = b − A x` (see
-/// [`Options::warm_full_multigrid`]).
-fn correct_by_full_multigrid(mg: &mut Multigrid, system: &MrfSystem, b: &[f64], x: &mut [f64]) {
-    let mut r = vec![0.0; x.len()];
-    system.apply(x, &mut r);
+/// `r = b − A x`.
+fn residual_into(system: &MrfSystem, x: &[f64], b: &[f64], r: &mut [f64]) {
+    system.apply(x, r);
     for (ri, bi) in r.iter_mut().zip(b) {
         *ri = bi - *ri;
     }
+}
+
+/// `x += e` with `e` the full-multigrid answer of `A e = b − A x` (see
+/// [`Options::warm_full_multigrid`]); `r` is scratch.
+fn correct_by_full_multigrid(
+    mg: &mut Multigrid,
+    system: &MrfSystem,
+    b: &[f64],
+    x: &mut [f64],
+    r: &mut [f64],
+) {
+    residual_into(system, x, b, r);
     let mut e = vec![0.0; x.len()];
-    mg.full_multigrid(&r, &mut e);
+    mg.full_multigrid(r, &mut e);
     for (x, e) in x.iter_mut().zip(&e) {
         *x += e;
     }
