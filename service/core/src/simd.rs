@@ -38,6 +38,14 @@ pub fn level() -> Level {
     Level::Baseline
 }
 
+/// Whether `mul_add` is a single instruction in a kernel that [`widest`] runs: true where it
+/// picks AVX2 + FMA or AVX-512, and on AArch64 (FMA is part of the base ISA); false on the
+/// x86-64 baseline, where `mul_add` calls the C library's software `fma`, many times slower than
+/// a product and a sum. A kernel that wants the fused form checks this once, outside its loops.
+pub fn fused_multiply_add() -> bool {
+    cfg!(target_arch = "aarch64") || level() != Level::Baseline
+}
+
 /// A computation for [`widest`]. Its `run` must be `#[inline(always)]`, and so must the
 /// functions its hot loops are in: only what is inlined into the dispatching function is
 /// compiled for the wider instructions.

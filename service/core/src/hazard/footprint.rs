@@ -26,6 +26,16 @@
 //! AVX-512): the fit 142 → 66-77 ms, of which the residual pass about 31 ms and the moments
 //! about 22 ms.
 //!
+//! Then (2026-12-14, the VM at about half its speed, the previous code beside it in the same
+//! process, 15 alternated runs): the residual pass takes each cell's `z − k·east` as one fused
+//! multiply-add, independent of the other cells of its sweep, instead of moving the plane east
+//! by one addition a cell; and the per-centre fit multiplies by the disc's reciprocals instead
+//! of dividing. The fit's median 177 → 166 ms (−6 %). Tried and not kept: the moments from
+//! column sums per distinct half-height (one f64 pass down each column, then 17 columns a
+//! centre with the sums in registers): the same time as the prefix chords (instruction-bound
+//! either way); sweeps of up to 16 cells (no gain over 8); the relief's edge fallback summing
+//! only the columns its discs cover (no gain: its time is the per-cell chord sums).
+//!
 //! A footprint with any unknown (NaN) cell, or one that leaves the grid, is unknown: every
 //! layer is NaN there.
 
@@ -313,6 +323,8 @@ struct FitSetup<'a> {
     sxx: f64,
     sqq: f64,
     mean_r2: f64,
+    /// Whether the residual pass fuses its products and sums (`mul_add`).
+    fused: bool,
 }
 
 /// Fits the footprint disc of `radius_m` (and the inner body disc of `body_radius_m`) at every
@@ -334,6 +346,25 @@ pub fn fit_threads(
     radius_m: f64,
     body_radius_m: f64,
     threads: usize,
+) -> Result<FootprintFit, FootprintError> {
+    let fused = crate::simd::fused_multiply_add();
+    fit_with(
+        elevation_m,
+        geometry,
+        (radius_m, body_radius_m),
+        threads,
+        fused,
+    )
+}
+
+/// [`fit_threads`], with the residual pass's `z − k·e` fused or not (the two differ only in
+/// rounding).
+fn fit_with(
+    elevation_m: &[f32],
+    geometry: &GridGeometry,
+    (radius_m, body_radius_m): (f64, f64),
+    threads: usize,
+    fused: bool,
 ) -> Result<FootprintFit, FootprintError> {
     check_len(elevation_m, geometry)?;
     let disc = disc_on(radius_m, geometry)?;
@@ -373,6 +404,7 @@ pub fn fit_threads(
         sxx: disc.sum_dx2(),
         sqq: disc.sum_q2(),
         mean_r2: disc.mean_r2(),
+        fused,
     };
     let nan = f32::NAN;
     let mut out = FootprintFit {
@@ -537,7 +569,12 @@ fn fit_span(
         }
     }
     // The fit per centre: see the module docs.
-    let (count, sxx, cell) = (setup.count, setup.sxx, setup.cell_m);
+    // Each division by a constant of the disc or the grid is a product with its reciprocal:
+    // a division vectorises far less cheaply.
+    let (count, sxx) = (setup.count, setup.sxx);
+    let (per_count, per_sxx, per_sqq) = (1.0 / count, 1.0 / sxx, 1.0 / setup.sqq);
+    let per_cell = 1.0 / setup.cell_m;
+    let curvature_scale = 2.0 * per_cell * per_cell;
     let (value, east, north) = (&mut s.value[..len], &mut s.east[..len], &mut s.north[..len]);
     let at0 = row * setup.cols + col0 - out.first;
     let mut any_known = false;
@@ -548,11 +585,11 @@ fn fit_span(
         // Σ z·dx and Σ z·(dx² + dy²) with dx = col − c.
         let zdx = s1[i] - cf * s0[i];
         let zr2 = s2[i] - 2.0 * cf * s1[i] + cf * cf * s0[i] + syy[i];
-        let c = s0[i] / count;
-        let (ax, ay) = (zdx / sxx, sy[i] / sxx); // m per cell
-        let e = (zr2 - setup.mean_r2 * s0[i]) / setup.sqq; // m per cell²
+        let c = s0[i] * per_count;
+        let (ax, ay) = (zdx * per_sxx, sy[i] * per_sxx); // m per cell
+        let e = (zr2 - setup.mean_r2 * s0[i]) * per_sqq; // m per cell²
         let rss = (sq[i] - count * c * c - sxx * (ax * ax + ay * ay)).max(0.0);
-        let (ge, gn) = (ax / cell, ay / cell);
+        let (ge, gn) = (ax * per_cell, ay * per_cell);
         let tilt = crate::hazard::slope::atan_non_negative((ge * ge + gn * gn).sqrt());
         let known_or = |v: f64| if known { v as f32 } else { f32::NAN };
         value[i] = known_or(c);
@@ -562,8 +599,8 @@ fn fit_span(
         out.gradient_east[at0 + i] = known_or(ge);
         out.gradient_north[at0 + i] = known_or(gn);
         out.tilt_deg[at0 + i] = known_or(tilt.to_degrees());
-        out.rms_m[at0 + i] = known_or((rss / count).sqrt());
-        out.curvature_per_m[at0 + i] = known_or(2.0 * e / (cell * cell));
+        out.rms_m[at0 + i] = known_or((rss * per_count).sqrt());
+        out.curvature_per_m[at0 + i] = known_or(e * curvature_scale);
     }
     if !any_known {
         return;
@@ -582,8 +619,9 @@ fn fit_span(
 /// (planes in `s.value`, `s.east`, `s.north`; results in `s.hi`, `s.lo`, `s.body_hi`). There
 /// is no shortcut for a maximum: every disc cell of every centre is visited, with the loops
 /// along the centres so that they vectorise, up to eight cells of a chord per sweep over the
-/// span (the running values loaded and stored once for them). The body's maximum is a second,
-/// shorter pass over the body's chords.
+/// span (the running values loaded and stored once for them, the cells of a sweep independent
+/// of each other: see [`cells`]). The body's maximum is a second, shorter pass over the body's
+/// chords.
 #[inline(always)]
 fn residuals(setup: &FitSetup<'_>, (row, col0, len): (usize, usize, usize), s: &mut SpanScratch) {
     let (value, east, north) = (&s.value[..len], &s.east[..len], &s.north[..len]);
@@ -593,6 +631,7 @@ fn residuals(setup: &FitSetup<'_>, (row, col0, len): (usize, usize, usize), s: &
     lo.fill(f32::INFINITY);
     body_hi.fill(f32::NEG_INFINITY);
     let cols = setup.cols;
+    let fused = setup.fused;
     for (&(dy, half), body) in setup.disc.chords().iter().zip(&setup.body_half) {
         let rr = (row as isize + dy) as usize;
         let zrow = &setup.centred[rr * cols..(rr + 1) * cols];
@@ -622,6 +661,7 @@ fn residuals(setup: &FitSetup<'_>, (row, col0, len): (usize, usize, usize), s: &
                         &mut *hi
                     },
                     lo: if highest_only { &mut [] } else { &mut *lo },
+                    fused,
                 };
                 match (highest_only, k) {
                     (false, 8) => cells::<8>(z, run),
@@ -655,44 +695,75 @@ struct Running<'a> {
     /// The largest residual so far, and the smallest ([`cells`] only).
     hi: &'a mut [f32],
     lo: &'a mut [f32],
+    /// Whether `mul_add` is one instruction here.
+    fused: bool,
+}
+
+/// `z − k·e`, as one fused instruction where the CPU has one (`FUSED`, see
+/// [`crate::simd::fused_multiply_add`]).
+#[inline(always)]
+fn along<const FUSED: bool>(z: f32, k: f32, e: f32) -> f32 {
+    if FUSED { k.mul_add(-e, z) } else { z - k * e }
 }
 
 /// Takes the next `K` cells of a chord into every centre's largest and smallest residual:
-/// `z[i + k]` is the `k`-th of them for centre `i`.
+/// `z[i + k]` is the `k`-th of them for centre `i`. The cells' heights less the plane's rise
+/// from the first of them, `z[i + k] − k·east`, are independent of each other (one fused
+/// instruction each); the plane under the first cell is taken off their extremes once.
 #[inline(always)]
 fn cells<const K: usize>(z: &[f32], run: Running<'_>) {
+    if run.fused {
+        cells_as::<K, true>(z, run);
+    } else {
+        cells_as::<K, false>(z, run);
+    }
+}
+
+#[inline(always)]
+fn cells_as<const K: usize, const FUSED: bool>(z: &[f32], run: Running<'_>) {
     let len = run.base.len();
     let (z, east) = (&z[..len + K - 1], &run.east[..len]);
     let (base, hi, lo) = (&mut run.base[..len], &mut run.hi[..len], &mut run.lo[..len]);
     for i in 0..len {
-        let (mut p, mut h, mut l) = (base[i], hi[i], lo[i]);
+        let (p, e) = (base[i], east[i]);
+        let (mut h, mut l) = (f32::NEG_INFINITY, f32::INFINITY);
         for k in 0..K {
-            let r = z[i + k] - p;
-            h = if r > h { r } else { h };
-            l = if r < l { r } else { l };
-            p += east[i];
+            let t = along::<FUSED>(z[i + k], k as f32, e);
+            h = if t > h { t } else { h };
+            l = if t < l { t } else { l };
         }
-        base[i] = p;
-        hi[i] = h;
-        lo[i] = l;
+        let (h, l) = (h - p, l - p);
+        hi[i] = if h > hi[i] { h } else { hi[i] };
+        lo[i] = if l < lo[i] { l } else { lo[i] };
+        base[i] = along::<FUSED>(p, K as f32, -e);
     }
 }
 
 /// [`cells`] for the largest residual only (the body's).
 #[inline(always)]
 fn highest<const K: usize>(z: &[f32], run: Running<'_>) {
+    if run.fused {
+        highest_as::<K, true>(z, run);
+    } else {
+        highest_as::<K, false>(z, run);
+    }
+}
+
+#[inline(always)]
+fn highest_as<const K: usize, const FUSED: bool>(z: &[f32], run: Running<'_>) {
     let len = run.base.len();
     let (z, east) = (&z[..len + K - 1], &run.east[..len]);
     let (base, hi) = (&mut run.base[..len], &mut run.hi[..len]);
     for i in 0..len {
-        let (mut p, mut h) = (base[i], hi[i]);
+        let (p, e) = (base[i], east[i]);
+        let mut h = f32::NEG_INFINITY;
         for k in 0..K {
-            let r = z[i + k] - p;
-            h = if r > h { r } else { h };
-            p += east[i];
+            let t = along::<FUSED>(z[i + k], k as f32, e);
+            h = if t > h { t } else { h };
         }
-        base[i] = p;
-        hi[i] = h;
+        let h = h - p;
+        hi[i] = if h > hi[i] { h } else { hi[i] };
+        base[i] = along::<FUSED>(p, K as f32, -e);
     }
 }
 
@@ -1047,7 +1118,19 @@ mod tests {
         z[11 * g.cols + 100] = f32::NAN;
         z[3 * g.cols + SPAN + 5] = f32::INFINITY;
         let (radius, body_radius) = (2.0, 1.2);
-        let f = fit(&z, &g, radius, body_radius).unwrap();
+        // Both forms of the residual pass, whichever this CPU runs by default.
+        for fused in [false, true] {
+            let f = fit_with(&z, &g, (radius, body_radius), 1, fused).unwrap();
+            every_centre_matches_brute_force(&z, &g, (radius, body_radius), &f);
+        }
+    }
+
+    fn every_centre_matches_brute_force(
+        z: &[f32],
+        g: &GridGeometry,
+        (radius, body_radius): (f64, f64),
+        f: &FootprintFit,
+    ) {
         let disc = Disc::new(radius / g.cell_size_m);
         let body = Disc::new(body_radius / g.cell_size_m);
         let reach = disc.reach();
@@ -1068,7 +1151,7 @@ mod tests {
                     assert!(f.tilt_deg[at].is_nan() && f.max_abs_residual_m[at].is_nan());
                     continue;
                 }
-                let [c, ge, gn, rms, maxabs] = brute(&z, &g, row, col, radius);
+                let [c, ge, gn, rms, maxabs] = brute(z, g, row, col, radius);
                 assert!(
                     (f64::from(f.plane_m[at]) - c).abs() < 1e-3,
                     "plane at {row},{col}"
