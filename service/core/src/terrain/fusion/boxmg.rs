@@ -89,6 +89,13 @@
 //! `prolong_row`, the same sums in the same order): at 512² a restriction 0.49 → 0.33 ms and a
 //! prolongation 0.86 → 0.22 ms (fastest of 50).
 //!
+//! **2026-12-14, night.** On the coarse chain (the set-up's longer half), the interpolation
+//! where both dimensions halve goes class by class of cell parity (`interpolation_halved`):
+//! the (odd, odd) cells take their twelve neighbour terms directly instead of looping over 8
+//! neighbours x 4 slots, the same weights bit for bit. In one process on the rolling DEM's
+//! timing world (512², the VM at about half its speed, medians of 15 alternated calls): the
+//! finest level's 5.3 → 3.0 ms, the next level's 2.0 → 1.0 ms.
+//!
 //! Tried and not kept: the V-cycle compiled for AVX2+FMA or AVX-512 through
 //! [`crate::simd::widest`] (iterative, everything inlined: 53 → 57-58 ms); four rows a
 //! group in the row solves (71 → 75 ms); and, again, 2 sweeps (9 iterations, 131 ms), 2 fine
@@ -645,12 +652,55 @@ fn prolong_row<const HI: bool, const ADD: bool>(
     }
 }
 
+/// The weight `−num / den` of an interpolation (0 where the collapsed centre `den` is not
+/// positive).
+#[inline(always)]
+fn line_weight(num: f64, den: f64) -> f32 {
+    if den > 0.0 { (-num / den) as f32 } else { 0.0 }
+}
+
+/// The weights of a fine cell on a coarse row (from its stencil `g`): its west and east
+/// parents, slots 0 and 1.
+#[inline(always)]
+fn on_coarse_row(g: &[f64; 9]) -> [f32; 4] {
+    let centre = g[4] + g[1] + g[7];
+    let west = g[0] + g[3] + g[6];
+    let east = g[2] + g[5] + g[8];
+    [
+        line_weight(west, centre),
+        line_weight(east, centre),
+        0.0,
+        0.0,
+    ]
+}
+
+/// The weights of a fine cell on a coarse column: its north and south parents, slots 0 and 2.
+#[inline(always)]
+fn on_coarse_column(g: &[f64; 9]) -> [f32; 4] {
+    let centre = g[4] + g[3] + g[5];
+    let north = g[0] + g[1] + g[2];
+    let south = g[6] + g[7] + g[8];
+    [
+        line_weight(north, centre),
+        0.0,
+        line_weight(south, centre),
+        0.0,
+    ]
+}
+
 /// The operator-dependent interpolation of level `a` (see the module docs).
 fn interpolation(a: &impl Rows9) -> Transfer {
     let (rows, cols) = a.shape();
     let rp = parents(rows, rows >= MIN_COARSEN);
     let cp = parents(cols, cols >= MIN_COARSEN);
-    let safe = |num: f64, den: f64| if den > 0.0 { (-num / den) as f32 } else { 0.0 };
+    if rows >= MIN_COARSEN && cols >= MIN_COARSEN {
+        return Transfer {
+            weight: interpolation_halved(a),
+            rows: rp,
+            cols: cp,
+        };
+    }
+    let safe = line_weight;
     let mut weight = Vec::with_capacity(rows * cols);
     for r in 0..rows {
         for c in 0..cols {
@@ -704,6 +754,74 @@ fn interpolation(a: &impl Rows9) -> Transfer {
         cols: cp,
         weight,
     }
+}
+
+/// [`interpolation`]'s weights where both dimensions halve: coarse cells at (even, even),
+/// cells on coarse rows at (even, odd), on coarse columns at (odd, even), and the cells off
+/// every coarse line at (odd, odd), each class in its own loop. An (odd, odd) cell's parents
+/// are the coarse cells around it (slots 0-3: north-west, north-east, south-west, south-east);
+/// each neighbour hands on its own weights (a coarse neighbour weight 1), taken off in the
+/// generic loop's order, so that the weights are the same bit for bit.
+fn interpolation_halved(a: &impl Rows9) -> Vec<[f32; 4]> {
+    let (rows, cols) = a.shape();
+    let mut weight = vec![[0.0f32; 4]; rows * cols];
+    for (r, row) in weight.chunks_exact_mut(cols).enumerate() {
+        if r % 2 == 0 {
+            for (c, w) in row.iter_mut().enumerate() {
+                *w = if c % 2 == 0 {
+                    [1.0, 0.0, 0.0, 0.0]
+                } else {
+                    on_coarse_row(&a.row(r, c))
+                };
+            }
+        } else {
+            for (c, w) in row.iter_mut().enumerate().step_by(2) {
+                *w = on_coarse_column(&a.row(r, c));
+            }
+        }
+    }
+    for r in (1..rows).step_by(2) {
+        for c in (1..cols).step_by(2) {
+            let g = a.row(r, c);
+            let centre = g[4];
+            if centre <= 0.0 {
+                continue;
+            }
+            // A neighbour outside the grid has g = 0 and is not taken (its index may lie in
+            // the next row, or past the end on the last row).
+            let at = |dr: usize, dc: usize| {
+                weight
+                    .get((r + dr - 1) * cols + c + dc - 1)
+                    .copied()
+                    .unwrap_or([0.0; 4])
+            };
+            // Coarse-row neighbours (north, south): [west, east]; coarse-column neighbours
+            // (west, east): [north, _, south].
+            let (n, s) = (at(0, 1), at(2, 1));
+            let (wn, e) = (at(1, 0), at(1, 2));
+            let mut w = [0.0f64; 4];
+            let mut take = |slot: usize, aij: f64, v: f32| {
+                if aij != 0.0 {
+                    w[slot] -= aij * f64::from(v) / centre;
+                }
+            };
+            // In the generic loop's order: neighbour by neighbour, slot by slot.
+            take(0, g[0], 1.0);
+            take(0, g[1], n[0]);
+            take(1, g[1], n[1]);
+            take(1, g[2], 1.0);
+            take(0, g[3], wn[0]);
+            take(2, g[3], wn[2]);
+            take(1, g[5], e[0]);
+            take(3, g[5], e[2]);
+            take(2, g[6], 1.0);
+            take(2, g[7], s[0]);
+            take(3, g[7], s[1]);
+            take(3, g[8], 1.0);
+            weight[r * cols + c] = w.map(|v| v as f32);
+        }
+    }
+    weight
 }
 
 /// The Galerkin operator `Pᵀ A P` (9-point, f64), fine cell by fine cell: the cell's row of
