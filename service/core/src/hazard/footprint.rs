@@ -778,6 +778,18 @@ pub fn relief(
     radius_m: f64,
     plane_m: &[f32],
 ) -> Result<Vec<f32>, FootprintError> {
+    relief_threads(elevation_m, geometry, radius_m, plane_m, 1)
+}
+
+/// [`relief`] on up to `threads` threads, each a band of rows (the same values bit for bit:
+/// each cell's sums are taken in the same order whichever band it is in).
+pub fn relief_threads(
+    elevation_m: &[f32],
+    geometry: &GridGeometry,
+    radius_m: f64,
+    plane_m: &[f32],
+    threads: usize,
+) -> Result<Vec<f32>, FootprintError> {
     check_len(elevation_m, geometry)?;
     let disc = disc_on(radius_m, geometry)?;
     let (rows, cols) = (geometry.rows, geometry.cols);
@@ -786,13 +798,33 @@ pub fn relief(
         .zip(plane_m)
         .map(|(&z, &p)| z - p)
         .collect();
+    let bands = crate::parallel::row_bands(0..rows, threads);
+    let views = crate::parallel::split_rows(&mut out, cols, &bands);
+    let (disc, shape) = (&disc, (rows, cols));
+    crate::parallel::on_threads(bands.into_iter().zip(views).collect(), |(band, out)| {
+        relief_fallback(elevation_m, plane_m, shape, disc, band, out);
+    });
+    Ok(out)
+}
+
+/// The fallback of [`relief`] for the rows `band` (`out` holds them): each known cell whose
+/// footprint plane is unknown takes the relief from the plane over its clipped footprint.
+fn relief_fallback(
+    elevation_m: &[f32],
+    plane_m: &[f32],
+    (rows, cols): (usize, usize),
+    disc: &Disc,
+    band: std::ops::Range<usize>,
+    out: &mut [f32],
+) {
+    let first = band.start * cols;
     let need = disc.count().div_ceil(4).max(3);
     let reach = disc.reach();
     // The clipped disc's sums come from per-row prefix sums of the known cells (a ring of the
     // 2·reach + 1 rows around the current one): O(chords) a cell rather than O(disc).
     let mut ring = KnownPrefixRing::new(cols, 2 * reach + 1);
     let mut filled = 0; // rows 0..filled are in the ring
-    for row in 0..rows {
+    for row in band {
         let fallback = |col: usize| {
             let i = row * cols + col;
             elevation_m[i].is_finite() && !plane_m.get(i).is_some_and(|p| p.is_finite())
@@ -842,11 +874,10 @@ pub fn relief(
             let (sz, sxz, syz) = (sz - n * zi, sxz - zi * sx, syz - zi * sy);
             // The plane at the centre, relative to the centre's height: relief = −c.
             if let Some(c) = plane_at_centre([n, sx, sy, sxx, sxy, syy], [sz, sxz, syz]) {
-                out[row * cols + col] = (-c) as f32;
+                out[row * cols + col - first] = (-c) as f32;
             }
         }
     }
-    Ok(out)
 }
 
 /// The first unknown `c` of the least-squares plane's normal equations
@@ -1266,6 +1297,12 @@ mod tests {
         let radius = 1.0;
         let f = fit(&z, &g, radius, 0.5).unwrap();
         let r = relief(&z, &g, radius, &f.plane_m).unwrap();
+        // Bands of rows on threads: the same values bit for bit.
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for threads in [2, 3, 7, 100] {
+            let banded = relief_threads(&z, &g, radius, &f.plane_m, threads).unwrap();
+            assert!(bits(&banded) == bits(&r), "{threads} threads");
+        }
         let disc = Disc::new(radius / g.cell_size_m);
         let mut checked = 0;
         for row in 0..g.rows {

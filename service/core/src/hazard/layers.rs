@@ -520,8 +520,9 @@ pub fn compute(input: &HazardInput<'_>, lander: &LanderModel) -> Result<HazardLa
     compute_threads(input, lander, 1)
 }
 
-/// [`compute`] with the footprint fit and the verdict, most of the time, on up to `threads`
-/// threads (bands of rows). The layers are the same bit for bit.
+/// [`compute`] with the footprint fit, the relief and the verdict, most of the time, on up to
+/// `threads` threads (bands of rows), and the hazard cells and their distance beside the
+/// slope, pad heights, sigma and shadows (two threads). The layers are the same bit for bit.
 pub fn compute_threads(
     input: &HazardInput<'_>,
     lander: &LanderModel,
@@ -549,7 +550,6 @@ pub fn compute_threads(
     let cell = g.cell_size_m;
     let tan_tilt = lander.max_tilt_tan();
 
-    let slope_deg = slope::horn_slope_deg(z, &g).map_err(|_| HazardError::TooSmall)?;
     let fit = footprint::fit_threads(
         z,
         &g,
@@ -557,20 +557,37 @@ pub fn compute_threads(
         lander.body_radius_m,
         threads,
     )?;
-    let pad_height_m = footprint::disc_max(z, &g, lander.pad_radius_m.max(cell * 0.5))?;
-    let relief_m = footprint::relief(z, &g, lander.footprint_radius_m, &fit.plane_m)?;
-    let (step_m, hazard) = steps_and_hazard(z, &g, tan_tilt, &relief_m, lander.max_step_m as f32);
-    let hazard_distance_m =
-        distance::distance_to_hazard_m(&hazard, &g).ok_or(HazardError::TooSmall)?;
+    let relief_m =
+        footprint::relief_threads(z, &g, lander.footprint_radius_m, &fit.plane_m, threads)?;
     let disc = footprint::Disc::new(
         (lander.footprint_radius_m / cell).max(footprint::MIN_FIT_RADIUS_CELLS),
     );
-    let footprint_sigma_m = input.sigma_m.map(|s| footprint_sigma(s, &g, disc.reach()));
-    let mut sun_lit = Vec::with_capacity(input.suns.len());
-    for sun in input.suns {
-        let lit = illumination::shadows(z, &g, sun).ok_or(HazardError::TooSmall)?;
-        sun_lit.push((*sun, lit));
-    }
+    // The hazard cells and their distance (a chain: each needs the one before) beside the
+    // layers that need only the DEM, on two threads when there are.
+    let relief = &relief_m;
+    let (chain, independent) = crate::parallel::join(
+        threads > 1,
+        || -> Result<_, HazardError> {
+            let (step_m, hazard) =
+                steps_and_hazard(z, &g, tan_tilt, relief, lander.max_step_m as f32);
+            let distance_m =
+                distance::distance_to_hazard_m(&hazard, &g).ok_or(HazardError::TooSmall)?;
+            Ok((step_m, hazard, distance_m))
+        },
+        || -> Result<_, HazardError> {
+            let slope_deg = slope::horn_slope_deg(z, &g).map_err(|_| HazardError::TooSmall)?;
+            let pad_height_m = footprint::disc_max(z, &g, lander.pad_radius_m.max(cell * 0.5))?;
+            let footprint_sigma_m = input.sigma_m.map(|s| footprint_sigma(s, &g, disc.reach()));
+            let mut sun_lit = Vec::with_capacity(input.suns.len());
+            for sun in input.suns {
+                let lit = illumination::shadows(z, &g, sun).ok_or(HazardError::TooSmall)?;
+                sun_lit.push((*sun, lit));
+            }
+            Ok((slope_deg, pad_height_m, footprint_sigma_m, sun_lit))
+        },
+    );
+    let (step_m, hazard, hazard_distance_m) = chain?;
+    let (slope_deg, pad_height_m, footprint_sigma_m, sun_lit) = independent?;
     let illumination = mean_lit(&sun_lit);
     let stencil = legs::LegStencil::new(lander, cell);
     let verdict = verdict(
