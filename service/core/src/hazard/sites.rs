@@ -214,8 +214,8 @@ pub fn select(
         Vec::new()
     };
 
-    let base_terms = |i: usize, tilt_deg: f64| -> (f64, f64) {
-        let (row, col) = (i / cols, i % cols);
+    // Cell `i` at (row, col), passed in so that the scan over every cell needs no division.
+    let terms_at = |i: usize, (row, col): (usize, usize), tilt_deg: f64| -> (f64, f64) {
         let (x, y) = g.cell_centre(row, col);
         let margin = ((f64::from(layers.hazard_distance_m[i]) - keep_out)
             / lander.footprint_radius_m)
@@ -234,15 +234,19 @@ pub fn select(
             + w.roughness * rough;
         (sum, w.safety + w.margin + w.target + w.slope + w.roughness)
     };
+    let base_terms = |i: usize, tilt_deg: f64| terms_at(i, (i / cols, i % cols), tilt_deg);
 
     // 1. Pre-scores and suppression.
-    let mut ranked: Vec<(f64, usize)> = (0..rows * cols)
-        .filter(|&i| layers.safe[i])
-        .map(|i| {
-            let (sum, weight) = base_terms(i, f64::from(layers.leg_tilt_deg[i]));
-            (sum / weight.max(f64::MIN_POSITIVE), i)
-        })
-        .collect();
+    let mut ranked: Vec<(f64, usize)> = Vec::with_capacity(layers.counts.safe);
+    for row in 0..rows {
+        for col in 0..cols {
+            let i = row * cols + col;
+            if layers.safe[i] {
+                let (sum, weight) = terms_at(i, (row, col), f64::from(layers.leg_tilt_deg[i]));
+                ranked.push((sum / weight.max(f64::MIN_POSITIVE), i));
+            }
+        }
+    }
     let separation = request
         .min_separation_m
         .unwrap_or(2.0 * lander.footprint_radius_m);
@@ -262,7 +266,10 @@ pub fn select(
         ranked.select_nth_unstable_by(keep, order);
         ranked.truncate(keep);
     }
-    ranked.sort_by(order);
+    // Taken best first from a heap: the loop below stops after a few sites, so most of the
+    // kept cells are never reached and need no place in a sorted order.
+    let candidates = ranked.len();
+    let mut ranked: std::collections::BinaryHeap<Ranked> = ranked.into_iter().map(Ranked).collect();
     let mut suppressed = vec![false; rows * cols];
     let suppress = |i: usize, radius: f64, suppressed: &mut Vec<bool>| {
         let (row, col) = ((i / cols) as isize, (i % cols) as isize);
@@ -285,12 +292,12 @@ pub fn select(
     let mut out = SiteSelection {
         sites: Vec::new(),
         reasons: Vec::new(),
-        candidates: ranked.len(),
+        candidates,
         checked: 0,
         refused_exact: 0,
         refused_egress: 0,
     };
-    for &(_, i) in &ranked {
+    while let Some(Ranked((_, i))) = ranked.pop() {
         if out.sites.len() >= request.top_k
             || out.checked >= request.max_checks
             || out.refused_egress >= request.max_egress_checks
@@ -359,6 +366,32 @@ pub fn select(
     }
     out
 }
+
+/// A pre-scored candidate (score, cell): the greater is the higher score, then the lower cell
+/// index (the order of the selection).
+#[derive(Debug, Clone, Copy)]
+struct Ranked((f64, usize));
+
+impl Ord for Ranked {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        let ((a, i), (b, j)) = (self.0, other.0);
+        a.total_cmp(&b).then(j.cmp(&i))
+    }
+}
+
+impl PartialOrd for Ranked {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl PartialEq for Ranked {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other).is_eq()
+    }
+}
+
+impl Eq for Ranked {}
 
 /// The exact check of candidate `i` at every allowed yaw, keeping the best yaw.
 fn check_exactly(
