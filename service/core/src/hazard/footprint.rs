@@ -719,6 +719,7 @@ fn cells<const K: usize>(z: &[f32], run: Running<'_>) {
     }
 }
 
+/// [`cells`] with the form of `z − k·e` fixed.
 #[inline(always)]
 fn cells_as<const K: usize, const FUSED: bool>(z: &[f32], run: Running<'_>) {
     let len = run.base.len();
@@ -749,6 +750,7 @@ fn highest<const K: usize>(z: &[f32], run: Running<'_>) {
     }
 }
 
+/// [`highest`] with the form of `z − k·e` fixed.
 #[inline(always)]
 fn highest_as<const K: usize, const FUSED: bool>(z: &[f32], run: Running<'_>) {
     let len = run.base.len();
