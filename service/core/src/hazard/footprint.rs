@@ -605,7 +605,11 @@ fn fit_span(
     if !any_known {
         return;
     }
-    residuals(setup, (row, col0, len), s);
+    if setup.fused {
+        residuals::<true>(setup, (row, col0, len), s);
+    } else {
+        residuals::<false>(setup, (row, col0, len), s);
+    }
     for i in 0..len {
         if s.value[i].is_finite() {
             out.max_abs_residual_m[at0 + i] = s.hi[i].max(-s.lo[i]);
@@ -623,7 +627,11 @@ fn fit_span(
 /// of each other: see [`cells`]). The body's maximum is a second, shorter pass over the body's
 /// chords.
 #[inline(always)]
-fn residuals(setup: &FitSetup<'_>, (row, col0, len): (usize, usize, usize), s: &mut SpanScratch) {
+fn residuals<const FUSED: bool>(
+    setup: &FitSetup<'_>,
+    (row, col0, len): (usize, usize, usize),
+    s: &mut SpanScratch,
+) {
     let (value, east, north) = (&s.value[..len], &s.east[..len], &s.north[..len]);
     let base = &mut s.base[..len];
     let (hi, lo, body_hi) = (&mut s.hi[..len], &mut s.lo[..len], &mut s.body_hi[..len]);
@@ -631,7 +639,6 @@ fn residuals(setup: &FitSetup<'_>, (row, col0, len): (usize, usize, usize), s: &
     lo.fill(f32::INFINITY);
     body_hi.fill(f32::NEG_INFINITY);
     let cols = setup.cols;
-    let fused = setup.fused;
     for (&(dy, half), body) in setup.disc.chords().iter().zip(&setup.body_half) {
         let rr = (row as isize + dy) as usize;
         let zrow = &setup.centred[rr * cols..(rr + 1) * cols];
@@ -661,25 +668,24 @@ fn residuals(setup: &FitSetup<'_>, (row, col0, len): (usize, usize, usize), s: &
                         &mut *hi
                     },
                     lo: if highest_only { &mut [] } else { &mut *lo },
-                    fused,
                 };
                 match (highest_only, k) {
-                    (false, 8) => cells::<8>(z, run),
-                    (false, 7) => cells::<7>(z, run),
-                    (false, 6) => cells::<6>(z, run),
-                    (false, 5) => cells::<5>(z, run),
-                    (false, 4) => cells::<4>(z, run),
-                    (false, 3) => cells::<3>(z, run),
-                    (false, 2) => cells::<2>(z, run),
-                    (false, _) => cells::<1>(z, run),
-                    (true, 8) => highest::<8>(z, run),
-                    (true, 7) => highest::<7>(z, run),
-                    (true, 6) => highest::<6>(z, run),
-                    (true, 5) => highest::<5>(z, run),
-                    (true, 4) => highest::<4>(z, run),
-                    (true, 3) => highest::<3>(z, run),
-                    (true, 2) => highest::<2>(z, run),
-                    (true, _) => highest::<1>(z, run),
+                    (false, 8) => cells::<8, FUSED>(z, run),
+                    (false, 7) => cells::<7, FUSED>(z, run),
+                    (false, 6) => cells::<6, FUSED>(z, run),
+                    (false, 5) => cells::<5, FUSED>(z, run),
+                    (false, 4) => cells::<4, FUSED>(z, run),
+                    (false, 3) => cells::<3, FUSED>(z, run),
+                    (false, 2) => cells::<2, FUSED>(z, run),
+                    (false, _) => cells::<1, FUSED>(z, run),
+                    (true, 8) => highest::<8, FUSED>(z, run),
+                    (true, 7) => highest::<7, FUSED>(z, run),
+                    (true, 6) => highest::<6, FUSED>(z, run),
+                    (true, 5) => highest::<5, FUSED>(z, run),
+                    (true, 4) => highest::<4, FUSED>(z, run),
+                    (true, 3) => highest::<3, FUSED>(z, run),
+                    (true, 2) => highest::<2, FUSED>(z, run),
+                    (true, _) => highest::<1, FUSED>(z, run),
                 }
                 done += k;
             }
@@ -695,8 +701,6 @@ struct Running<'a> {
     /// The largest residual so far, and the smallest ([`cells`] only).
     hi: &'a mut [f32],
     lo: &'a mut [f32],
-    /// Whether `mul_add` is one instruction here.
-    fused: bool,
 }
 
 /// `z − k·e`, as one fused instruction where the CPU has one (`FUSED`, see
@@ -711,17 +715,7 @@ fn along<const FUSED: bool>(z: f32, k: f32, e: f32) -> f32 {
 /// from the first of them, `z[i + k] − k·east`, are independent of each other (one fused
 /// instruction each); the plane under the first cell is taken off their extremes once.
 #[inline(always)]
-fn cells<const K: usize>(z: &[f32], run: Running<'_>) {
-    if run.fused {
-        cells_as::<K, true>(z, run);
-    } else {
-        cells_as::<K, false>(z, run);
-    }
-}
-
-/// [`cells`] with the form of `z − k·e` fixed.
-#[inline(always)]
-fn cells_as<const K: usize, const FUSED: bool>(z: &[f32], run: Running<'_>) {
+fn cells<const K: usize, const FUSED: bool>(z: &[f32], run: Running<'_>) {
     let len = run.base.len();
     let (z, east) = (&z[..len + K - 1], &run.east[..len]);
     let (base, hi, lo) = (&mut run.base[..len], &mut run.hi[..len], &mut run.lo[..len]);
@@ -742,17 +736,7 @@ fn cells_as<const K: usize, const FUSED: bool>(z: &[f32], run: Running<'_>) {
 
 /// [`cells`] for the largest residual only (the body's).
 #[inline(always)]
-fn highest<const K: usize>(z: &[f32], run: Running<'_>) {
-    if run.fused {
-        highest_as::<K, true>(z, run);
-    } else {
-        highest_as::<K, false>(z, run);
-    }
-}
-
-/// [`highest`] with the form of `z − k·e` fixed.
-#[inline(always)]
-fn highest_as<const K: usize, const FUSED: bool>(z: &[f32], run: Running<'_>) {
+fn highest<const K: usize, const FUSED: bool>(z: &[f32], run: Running<'_>) {
     let len = run.base.len();
     let (z, east) = (&z[..len + K - 1], &run.east[..len]);
     let (base, hi) = (&mut run.base[..len], &mut run.hi[..len]);

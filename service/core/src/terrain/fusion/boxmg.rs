@@ -700,25 +700,14 @@ fn interpolation(a: &impl Rows9) -> Transfer {
             cols: cp,
         };
     }
-    let safe = line_weight;
     let mut weight = Vec::with_capacity(rows * cols);
     for r in 0..rows {
         for c in 0..cols {
             let g = a.row(r, c);
             weight.push(match (rp.coarse[r], cp.coarse[c]) {
                 (true, true) => [1.0, 0.0, 0.0, 0.0],
-                (true, false) => {
-                    let centre = g[4] + g[1] + g[7];
-                    let west = g[0] + g[3] + g[6];
-                    let east = g[2] + g[5] + g[8];
-                    [safe(west, centre), safe(east, centre), 0.0, 0.0]
-                }
-                (false, true) => {
-                    let centre = g[4] + g[3] + g[5];
-                    let north = g[0] + g[1] + g[2];
-                    let south = g[6] + g[7] + g[8];
-                    [safe(north, centre), 0.0, safe(south, centre), 0.0]
-                }
+                (true, false) => on_coarse_row(&g),
+                (false, true) => on_coarse_column(&g),
                 (false, false) => [0.0; 4],
             });
         }
