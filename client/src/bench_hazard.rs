@@ -57,9 +57,13 @@ pub fn run(seed: u64, runs: usize) -> Result<serde_json::Value, String> {
     });
     let layers = layers.ok_or("hazard layers failed on the benchmark DEM")?;
     // Beside the one-thread figure: what the service's assessment takes with its two threads
-    // (pinpointd's `HAZARD_THREADS`), on the same DEM.
+    // (pinpointd's `HAZARD_THREADS`, in a pool of two as its fusion worker has), on the same DEM.
+    let pool =
+        pinpoint_core::parallel::Pool::new(2, "bench-hazard", || {}).map_err(|e| e.to_string())?;
     let hazard_1024_2_threads_ms = median_ms(runs, || {
-        let _ = pinpoint_core::hazard::layers::compute_threads(&input, &lander, 2);
+        pool.run(|| {
+            let _ = pinpoint_core::hazard::layers::compute_threads(&input, &lander, 2);
+        });
     });
     let request = SiteRequest {
         top_k: 5,

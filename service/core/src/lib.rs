@@ -17,7 +17,7 @@
 pub mod frame;
 pub mod hazard;
 pub mod memory;
-mod parallel;
+pub mod parallel;
 pub mod planning;
 pub mod sensor;
 pub mod simd;

@@ -24,6 +24,7 @@ use pinpoint_core::hazard::illumination::SunDirection;
 use pinpoint_core::hazard::{
     Assessment, EgressCache, EgressMap, HazardInput, LanderModel, SiteRequest,
 };
+use pinpoint_core::parallel::Pool;
 use pinpoint_core::planning::RoverModel;
 use pinpoint_core::terrain::rolling::{FusedDem, FusionInputs, RollingError};
 
@@ -162,133 +163,26 @@ pub struct FusionWorker {
 }
 
 impl FusionWorker {
-    pub fn start(hazard: Option<HazardJob>) -> std::io::Result<FusionWorker> {
+    /// Starts the thread, with a pool of `threads` threads for the solver's and the
+    /// assessment's splits.
+    pub fn start(hazard: Option<HazardJob>, threads: usize) -> std::io::Result<FusionWorker> {
         let (jobs, job_rx) = mpsc::channel::<FusionJob>();
         let (result_tx, results) = mpsc::channel();
         let handle = std::thread::Builder::new()
             .name("dem-fusion".into())
             .spawn(move || {
-                crate::threads::set_own_background(crate::threads::Background::Fusion);
-                pinpoint_core::memory::prefault_heap(PREFAULT_BYTES);
-                // The newest regional map, kept for the egress of later fusions, and the
-                // outcome of a regional solve not yet handed back.
-                let mut regional_map: Option<FusedDem> = None;
-                let mut carried: Option<RegionalOutcome> = None;
-                // Egress outcomes on the regional map, which changes with every few fusions.
-                let mut egress_cache = EgressCache::new();
-                // A job that arrived while the egress was being prepared.
-                let mut pending: Option<FusionJob> = None;
-                loop {
-                    let job = match pending.take() {
-                        Some(job) => job,
-                        None => match job_rx.recv() {
-                            Ok(job) => job,
-                            Err(_) => break,
-                        },
-                    };
-                    let solve_regional = |inputs: FusionInputs, map: &mut Option<FusedDem>| {
-                        let start = Instant::now();
-                        let result = inputs.solve();
-                        if let Ok(fused) = &result {
-                            *map = Some(fused.clone());
-                        }
-                        RegionalOutcome {
-                            result,
-                            solve_time: start.elapsed(),
-                        }
-                    };
-                    let timed_window = |window: &FusionInputs| {
-                        let start = Instant::now();
-                        let result = window.solve();
-                        (result, start.elapsed())
-                    };
-                    let assess = |result: &Result<FusedDem, RollingError>,
-                                  regional_map: Option<&FusedDem>,
-                                  cache: &mut EgressCache| {
-                        match (&hazard, result) {
-                            (Some(job), Ok(fused)) => {
-                                let start = Instant::now();
-                                let hits = cache.hits;
-                                let result = job.run(fused, regional_map, Some(&mut *cache));
-                                Some(HazardOutcome {
-                                    result,
-                                    time: start.elapsed(),
-                                    t_ns: fused.t_ns,
-                                    egress_kept: cache.hits - hits,
-                                })
-                            }
-                            _ => None,
-                        }
-                    };
-                    // The regional map is solved after the window's sites are sent (they use the
-                    // one before), so that it never delays them. The very first one is solved
-                    // beside the window's, on a second thread (the other core is mostly idle);
-                    // the sites wait for it only when their egress needs it (the window too
-                    // small for the drive, see `HazardJob::needs_regional_map`). A regional
-                    // outcome goes back with the fusion after it is done.
-                    let regional = carried.take();
-                    let mut later = None;
-                    let sent = std::thread::scope(|scope| {
-                        let mut first = match job.regional {
-                            Some(inputs) if regional_map.is_none() => Some(scope.spawn(|| {
-                                let mut map = None;
-                                let outcome = solve_regional(inputs, &mut map);
-                                (outcome, map)
-                            })),
-                            other => {
-                                later = other;
-                                None
-                            }
-                        };
-                        let (result, solve_time) = timed_window(&job.window);
-                        let needs_first = match (&hazard, &result) {
-                            (Some(h), Ok(fused)) => h.needs_regional_map(fused),
-                            _ => false,
-                        };
-                        if needs_first && let Some(f) = first.take() {
-                            take_first(f.join(), &mut carried, &mut regional_map);
-                        }
-                        let hazard = assess(&result, regional_map.as_ref(), &mut egress_cache);
-                        let outcome = FusionOutcome {
-                            result,
-                            regional: regional.or_else(|| carried.take()),
-                            solve_time,
-                            hazard,
-                        };
-                        let sent = result_tx.send(outcome).is_ok();
-                        if let Some(f) = first {
-                            take_first(f.join(), &mut carried, &mut regional_map);
-                        }
-                        sent
-                    });
-                    if !sent {
-                        break;
-                    }
-                    if let Some(inputs) = later {
-                        carried = Some(solve_regional(inputs, &mut regional_map));
-                        // The last assessment's egress starts planned on the new map now, in
-                        // the time before the next fusion, rather than on its path.
-                        if let (Some(job), Some(map)) = (&hazard, &regional_map) {
-                            let start = Instant::now();
-                            // It gives way as soon as the next fusion is submitted.
-                            let planned = egress_cache.prepare(
-                                &map.elevation_m,
-                                &map.geometry,
-                                &job.rover,
-                                (job.egress_m, None),
-                                || {
-                                    if pending.is_none() {
-                                        pending = job_rx.try_recv().ok();
-                                    }
-                                    pending.is_some()
-                                },
-                            );
-                            tracing::debug!(
-                                planned = ?planned,
-                                prepare_ms = start.elapsed().as_secs_f64() * 1e3,
-                                "egress planned on the new regional map"
-                            );
-                        }
+                use crate::threads::{Background, set_own_background};
+                set_own_background(Background::Fusion);
+                let work = move || Self::serve(hazard, &job_rx, &result_tx);
+                // The loop runs on one of the pool's threads for the worker's life (its arena
+                // holds the buffers), and the splits go to the others.
+                match Pool::new(threads, "dem-fusion", || {
+                    set_own_background(Background::Fusion);
+                }) {
+                    Ok(pool) => pool.run(work),
+                    Err(e) => {
+                        tracing::warn!("no thread pool for the fusion, one thread it is: {e}");
+                        work();
                     }
                 }
             })?;
@@ -297,6 +191,137 @@ impl FusionWorker {
             results,
             handle: Some(handle),
         })
+    }
+
+    /// The worker's loop: each job's fusion and assessment, until the job channel closes or
+    /// the results can no longer be sent.
+    fn serve(
+        hazard: Option<HazardJob>,
+        job_rx: &mpsc::Receiver<FusionJob>,
+        result_tx: &mpsc::Sender<FusionOutcome>,
+    ) {
+        pinpoint_core::memory::prefault_heap(PREFAULT_BYTES);
+        // The newest regional map, kept for the egress of later fusions, and the
+        // outcome of a regional solve not yet handed back.
+        let mut regional_map: Option<FusedDem> = None;
+        let mut carried: Option<RegionalOutcome> = None;
+        // Egress outcomes on the regional map, which changes with every few fusions.
+        let mut egress_cache = EgressCache::new();
+        // A job that arrived while the egress was being prepared.
+        let mut pending: Option<FusionJob> = None;
+        loop {
+            let job = match pending.take() {
+                Some(job) => job,
+                None => match job_rx.recv() {
+                    Ok(job) => job,
+                    Err(_) => break,
+                },
+            };
+            let solve_regional = |inputs: FusionInputs, map: &mut Option<FusedDem>| {
+                let start = Instant::now();
+                let result = inputs.solve();
+                if let Ok(fused) = &result {
+                    *map = Some(fused.clone());
+                }
+                RegionalOutcome {
+                    result,
+                    solve_time: start.elapsed(),
+                }
+            };
+            let timed_window = |window: &FusionInputs| {
+                let start = Instant::now();
+                let result = window.solve();
+                (result, start.elapsed())
+            };
+            let assess = |result: &Result<FusedDem, RollingError>,
+                          regional_map: Option<&FusedDem>,
+                          cache: &mut EgressCache| {
+                match (&hazard, result) {
+                    (Some(job), Ok(fused)) => {
+                        let start = Instant::now();
+                        let hits = cache.hits;
+                        let result = job.run(fused, regional_map, Some(&mut *cache));
+                        Some(HazardOutcome {
+                            result,
+                            time: start.elapsed(),
+                            t_ns: fused.t_ns,
+                            egress_kept: cache.hits - hits,
+                        })
+                    }
+                    _ => None,
+                }
+            };
+            // The regional map is solved after the window's sites are sent (they use the
+            // one before), so that it never delays them. The very first one is solved
+            // beside the window's, on a second thread (the other core is mostly idle);
+            // the sites wait for it only when their egress needs it (the window too
+            // small for the drive, see `HazardJob::needs_regional_map`). A regional
+            // outcome goes back with the fusion after it is done.
+            let regional = carried.take();
+            let mut later = None;
+            let sent = std::thread::scope(|scope| {
+                let mut first = match job.regional {
+                    Some(inputs) if regional_map.is_none() => Some(scope.spawn(|| {
+                        let mut map = None;
+                        let outcome = solve_regional(inputs, &mut map);
+                        (outcome, map)
+                    })),
+                    other => {
+                        later = other;
+                        None
+                    }
+                };
+                let (result, solve_time) = timed_window(&job.window);
+                let needs_first = match (&hazard, &result) {
+                    (Some(h), Ok(fused)) => h.needs_regional_map(fused),
+                    _ => false,
+                };
+                if needs_first && let Some(f) = first.take() {
+                    take_first(f.join(), &mut carried, &mut regional_map);
+                }
+                let hazard = assess(&result, regional_map.as_ref(), &mut egress_cache);
+                let outcome = FusionOutcome {
+                    result,
+                    regional: regional.or_else(|| carried.take()),
+                    solve_time,
+                    hazard,
+                };
+                let sent = result_tx.send(outcome).is_ok();
+                if let Some(f) = first {
+                    take_first(f.join(), &mut carried, &mut regional_map);
+                }
+                sent
+            });
+            if !sent {
+                break;
+            }
+            if let Some(inputs) = later {
+                carried = Some(solve_regional(inputs, &mut regional_map));
+                // The last assessment's egress starts planned on the new map now, in
+                // the time before the next fusion, rather than on its path.
+                if let (Some(job), Some(map)) = (&hazard, &regional_map) {
+                    let start = Instant::now();
+                    // It gives way as soon as the next fusion is submitted.
+                    let planned = egress_cache.prepare(
+                        &map.elevation_m,
+                        &map.geometry,
+                        &job.rover,
+                        (job.egress_m, None),
+                        || {
+                            if pending.is_none() {
+                                pending = job_rx.try_recv().ok();
+                            }
+                            pending.is_some()
+                        },
+                    );
+                    tracing::debug!(
+                        planned = ?planned,
+                        prepare_ms = start.elapsed().as_secs_f64() * 1e3,
+                        "egress planned on the new regional map"
+                    );
+                }
+            }
+        }
     }
 
     /// Hands a fusion to the thread. False when the thread has gone (it is not restarted).
@@ -363,7 +388,7 @@ mod tests {
     fn the_worker_solves_and_hands_the_result_back() {
         let mut d = window(64);
         d.add_points(5, &readings(&d, 0));
-        let worker = FusionWorker::start(None).unwrap_or_else(|e| panic!("{e}"));
+        let worker = FusionWorker::start(None, 2).unwrap_or_else(|e| panic!("{e}"));
         let inputs = d.fusion_inputs().unwrap_or_else(|e| panic!("{e}"));
         assert!(worker.submit(FusionJob {
             window: inputs,

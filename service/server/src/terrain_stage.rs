@@ -23,7 +23,7 @@ use pinpoint_core::terrain::rolling::{PriorDem, RollingDem, RollingError};
 
 use crate::api::metrics::{Stage, Telemetry};
 use crate::config::{Config, ConfigError, FusionClock};
-use crate::fusion::{FusionJob, FusionOutcome, FusionWorker, HazardJob};
+use crate::fusion::{FusionJob, FusionOutcome, FusionWorker, HAZARD_THREADS, HazardJob};
 use crate::snapshot::{DemStats, HazardSnapshot};
 
 /// The longest a due fusion waits for a fresh LIDAR or camera frame, in fusion periods, and at
@@ -71,6 +71,8 @@ pub struct TerrainStage {
     last_fusion_error: Option<String>,
     /// The hazard assessment after each fusion (None: `hazard.enabled = false`).
     hazard_job: Option<HazardJob>,
+    /// The fusion worker's pool (the solver's threads, at least the assessment's).
+    worker_threads: usize,
     hazard: Result<Arc<HazardSnapshot>, Unavailable>,
     dem_stats: DemStats,
     lidar_frames_unplaced: u64,
@@ -112,7 +114,8 @@ impl TerrainStage {
         // Started now rather than at the first fusion, so that its start (and its heap's
         // page faults, `fusion::PREFAULT_BYTES`) is not on the first fusion's frame -> site.
         // If it cannot start, the first dispatch tries again and reports why.
-        let worker = match FusionWorker::start(hazard_job.clone()) {
+        let worker_threads = config.dem.fusion_threads.max(HAZARD_THREADS);
+        let worker = match FusionWorker::start(hazard_job.clone(), worker_threads) {
             Ok(w) => Some(w),
             Err(e) => {
                 tracing::warn!("cannot start the fusion thread yet: {e}");
@@ -140,6 +143,7 @@ impl TerrainStage {
             fused: None,
             last_fusion_error: None,
             hazard_job,
+            worker_threads,
             hazard: Err(Unavailable::new(if config.hazard.enabled {
                 "no DEM has been fused yet"
             } else {
@@ -340,7 +344,7 @@ impl TerrainStage {
             }
         };
         if self.worker.is_none() {
-            match FusionWorker::start(self.hazard_job.clone()) {
+            match FusionWorker::start(self.hazard_job.clone(), self.worker_threads) {
                 Ok(w) => self.worker = Some(w),
                 Err(e) => {
                     self.fail(format!("cannot start the fusion thread: {e}"));

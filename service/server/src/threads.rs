@@ -140,6 +140,12 @@ pub fn set_own_nice(nice: i32) -> bool {
 /// per CPU spins (with the CPU's pause hint) only when nothing else wants that CPU, and any
 /// normal or real-time thread that wakes there preempts it at once. The price is power: the
 /// CPUs never sleep while pinpointd runs (`pipeline.keep_cores_awake = false` lets them).
+/// Pause hints a keep-awake spinner runs between yields (~1-2 µs). The kernel gives the CPU
+/// of a thread that yields to the next runnable one, SCHED_IDLE or not, until its next tick:
+/// the fusion pool's idle workers wait for work by yielding, and without the spinners'
+/// own yields a worker lost up to a tick each time, which was the split passes' whole gain.
+const SPINS_PER_YIELD: usize = 64;
+
 #[derive(Debug)]
 pub struct KeepAwake {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
@@ -184,7 +190,12 @@ impl KeepAwake {
                             return;
                         }
                         while !stop.load(Ordering::Relaxed) {
-                            std::hint::spin_loop();
+                            for _ in 0..SPINS_PER_YIELD {
+                                std::hint::spin_loop();
+                            }
+                            // A runnable thread that gave way (a pool worker waiting for work
+                            // yields) gets the CPU back now rather than at the next tick.
+                            std::thread::yield_now();
                         }
                     })
                     .map_err(|e| tracing::info!(cpu, "core not kept awake: {e}"))

@@ -1868,6 +1868,7 @@ mod tests {
             ),
         ];
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+        let pool = crate::parallel::Pool::new(2, "test", || {}).unwrap();
         for (seed, side, density) in [(1u64, 192usize, 350usize), (2, 160, 60), (3, 131, 120)] {
             let (z, g) = rough_dem(side, seed, density);
             let sigma: Vec<f32> = (0..z.len())
@@ -1893,6 +1894,8 @@ mod tests {
                     assert_same(&got, &want, &what);
                     let threaded = compute_threads(&input, lander, 3).unwrap();
                     assert_same(&threaded, &want, &format!("{what}, 3 threads"));
+                    let pooled = pool.run(|| compute_threads(&input, lander, 3).unwrap());
+                    assert_same(&pooled, &want, &format!("{what}, 3 threads in a pool"));
                     let past_first = want
                         .leg_yaw_deg
                         .iter()

@@ -136,8 +136,8 @@ pub struct RollingDemConfig {
     pub max_iterations: usize,
     /// A cell within this many cells (east or north) of a LIDAR reading counts as seen.
     pub lidar_reach_cells: usize,
-    /// Threads a solve may use (at least 1; see `boxmg::Options::threads`). The map does not
-    /// depend on it.
+    /// Threads a solve may use (at least 1; see `boxmg::Options::threads`: they run side by
+    /// side inside a `parallel::Pool`). The map does not depend on it.
     pub solver_threads: usize,
 }
 

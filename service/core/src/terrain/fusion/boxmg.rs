@@ -96,6 +96,17 @@
 //! timing world (512², the VM at about half its speed, medians of 15 alternated calls): the
 //! finest level's 5.3 → 3.0 ms, the next level's 2.0 → 1.0 ms.
 //!
+//! **2026-12-15.** The cycles use the threads too (`Options::threads`, in a
+//! [`crate::parallel::Pool`], whose hand-over costs ~2 µs where a scoped thread cost ~100 µs):
+//! each level of at least [`SPLIT_MIN_CELLS`] cells solves a colour's rows in two halves, one
+//! a thread, each into its part of a buffer then stored (`row_lines_split`; 0.58 → 0.30-0.39
+//! ms a pass at 512²), and splits its residual and its halved transfers by rows. The column
+//! lines stay whole: split by columns, each half into a buffer of its own (they cannot write
+//! `x` in place in safe Rust), they took 0.72 ms against 0.57 in place on one thread. In one
+//! process, alternated (the test world, 512²): a V-cycle 11.7 → 9.1 ms, a cold solve 77.8 →
+//! 66.6 ms. The answer is the same bit for bit (`two_threads_give_the_same_answer_bit_for_bit`
+//! now splits its finest level).
+//!
 //! Tried and not kept: the V-cycle compiled for AVX2+FMA or AVX-512 through
 //! [`crate::simd::widest`] (iterative, everything inlined: 53 → 57-58 ms); four rows a
 //! group in the row solves (71 → 75 ms); and, again, 2 sweeps (9 iterations, 131 ms), 2 fine
@@ -164,8 +175,11 @@ pub struct Options {
     pub warm_full_multigrid: bool,
     /// Solve the finest level's islands whole in each cycle (see `Islands`).
     pub islands: bool,
-    /// Threads the set-up may use (at least 1; the cycle runs on one). The answer does not
-    /// depend on it, bit for bit.
+    /// Threads the set-up and the cycles may use (at least 1): with 2 or more, the set-up
+    /// builds the finest level beside the coarse ones, and the cycle splits the row solves,
+    /// the residual and the transfers of each level of at least [`SPLIT_MIN_CELLS`] cells in
+    /// two halves. They run side by side only inside a [`crate::parallel::Pool`]. The answer
+    /// does not depend on it, bit for bit.
     pub threads: usize,
 }
 
@@ -462,12 +476,38 @@ impl Transfer {
     /// columns `2C − 1` (slot 1), `2C` and `2C + 1`. Row by row over slices, each coarse cell's
     /// sum taken in that order (the same sums as cell by cell), so that the interior of a row
     /// runs without branches.
-    fn restrict_halved(&self, fine: &[f32], cols: usize, coarse: &mut [f32]) {
-        let rows = self.rows.lo.len();
+    fn restrict_halved(&self, fine: &[f32], cols: usize, coarse: &mut [f32], split: bool) {
         let (crows, ccols) = self.coarse_shape();
+        if split {
+            let half = crows / 2;
+            let (top, bottom) = split_at_row(coarse, ccols, half);
+            let bottom_at = top.len();
+            parallel::join(
+                true,
+                || self.restrict_halved_rows(fine, cols, top, 0, 0..half),
+                || self.restrict_halved_rows(fine, cols, bottom, bottom_at, half..crows),
+            );
+        } else {
+            self.restrict_halved_rows(fine, cols, coarse, 0, 0..crows);
+        }
+    }
+
+    /// [`Transfer::restrict_halved`] of the coarse rows `coarse_rows`, into `coarse`, which
+    /// holds the padded coarse values from index `coarse_at` on.
+    fn restrict_halved_rows(
+        &self,
+        fine: &[f32],
+        cols: usize,
+        coarse: &mut [f32],
+        coarse_at: usize,
+        coarse_rows: std::ops::Range<usize>,
+    ) {
+        let rows = self.rows.lo.len();
+        let (_, ccols) = self.coarse_shape();
         let (fp, cp) = (pad(cols), pad(ccols));
-        for cr in 0..crows {
-            let out = &mut coarse[cp + cr * ccols..cp + (cr + 1) * ccols];
+        for cr in coarse_rows {
+            let at = cp + cr * ccols - coarse_at;
+            let out = &mut coarse[at..at + ccols];
             out.iter_mut().for_each(|o| *o = 0.0);
             for (fr, slot) in [
                 (2 * cr as isize - 1, 1),
@@ -487,18 +527,51 @@ impl Transfer {
 
     /// [`Transfer::prolong`] of a halved transfer: fine row `r` from coarse rows `r / 2`
     /// (and `r / 2 + 1` if `r` is odd), by column pairs `2C`, `2C + 1`.
-    fn prolong_halved(&self, coarse: &[f32], fine: &mut [f32], cols: usize, add: bool) {
+    fn prolong_halved(
+        &self,
+        coarse: &[f32],
+        fine: &mut [f32],
+        cols: usize,
+        add: bool,
+        split: bool,
+    ) {
         let rows = self.rows.lo.len();
+        if split {
+            let half = rows / 2;
+            let (top, bottom) = split_at_row(fine, cols, half);
+            let bottom_at = top.len();
+            parallel::join(
+                true,
+                || self.prolong_halved_rows(coarse, top, 0, cols, add, 0..half),
+                || self.prolong_halved_rows(coarse, bottom, bottom_at, cols, add, half..rows),
+            );
+        } else {
+            self.prolong_halved_rows(coarse, fine, 0, cols, add, 0..rows);
+        }
+    }
+
+    /// [`Transfer::prolong_halved`] of the fine rows `fine_rows`, into `fine`, which holds the
+    /// padded fine values from index `fine_at` on.
+    fn prolong_halved_rows(
+        &self,
+        coarse: &[f32],
+        fine: &mut [f32],
+        fine_at: usize,
+        cols: usize,
+        add: bool,
+        fine_rows: std::ops::Range<usize>,
+    ) {
         let (crows, ccols) = self.coarse_shape();
         let (fp, cp) = (pad(cols), pad(ccols));
         // Where the fine width is even, its last (odd) column has no second parent: a coarse
         // row is read one value past its end there (the next row's first value, or the
         // padding) under a weight of 0.
         let coarse_row = |cr: usize| &coarse[cp + cr * ccols..cp + cr * ccols + ccols + 1];
-        for r in 0..rows {
+        for r in fine_rows {
             let lo = coarse_row(r / 2);
             let hi = (r % 2 == 1 && r / 2 + 1 < crows).then(|| coarse_row(r / 2 + 1));
-            let out = &mut fine[fp + r * cols..fp + (r + 1) * cols];
+            let at = fp + r * cols - fine_at;
+            let out = &mut fine[at..at + cols];
             let w = &self.weight[r * cols..(r + 1) * cols];
             match (hi, add) {
                 (None, false) => prolong_row::<false, false>(out, w, lo, lo),
@@ -509,10 +582,11 @@ impl Transfer {
         }
     }
 
-    /// `coarse = Pᵀ fine` (padded vectors).
-    fn restrict(&self, fine: &[f32], fine_cols: usize, coarse: &mut [f32]) {
+    /// `coarse = Pᵀ fine` (padded vectors); a halved transfer in two halves of rows, one a
+    /// thread, when `split`.
+    fn restrict(&self, fine: &[f32], fine_cols: usize, coarse: &mut [f32], split: bool) {
         if self.halved() {
-            self.restrict_halved(fine, fine_cols, coarse);
+            self.restrict_halved(fine, fine_cols, coarse, split);
         } else {
             self.restrict_parents(fine, fine_cols, coarse);
         }
@@ -539,10 +613,11 @@ impl Transfer {
         }
     }
 
-    /// `fine (+)= P coarse` (padded vectors).
-    fn prolong(&self, coarse: &[f32], fine: &mut [f32], fine_cols: usize, add: bool) {
+    /// `fine (+)= P coarse` (padded vectors); a halved transfer in two halves of rows, one a
+    /// thread, when `split`.
+    fn prolong(&self, coarse: &[f32], fine: &mut [f32], fine_cols: usize, add: bool, split: bool) {
         if self.halved() {
-            self.prolong_halved(coarse, fine, fine_cols, add);
+            self.prolong_halved(coarse, fine, fine_cols, add, split);
         } else {
             self.prolong_parents(coarse, fine, fine_cols, add);
         }
@@ -1174,6 +1249,8 @@ struct Level {
     r: Vec<f32>,
     /// [`ROW_GROUP`] rows of scratch for the line solves.
     lines: Vec<f32>,
+    /// A split row pass's lines (see [`Level::splits`]); empty until the first.
+    split_lines: Vec<f32>,
 }
 
 impl Level {
@@ -1187,6 +1264,7 @@ impl Level {
             x: z.clone(),
             r: z,
             lines: vec![0.0; ROW_GROUP * st.cols],
+            split_lines: Vec::new(),
             st,
         }
     }
@@ -1195,16 +1273,25 @@ impl Level {
         self.st.rows * self.st.cols
     }
 
-    fn residual(&mut self) {
-        if self.nine {
-            residual::<true>(&self.st, &self.b, &self.x, &mut self.r);
-        } else {
-            residual::<false>(&self.st, &self.b, &self.x, &mut self.r);
+    /// Whether this level's passes go in two halves on two threads, given the threads the
+    /// options allow: only where a pass is long enough for the hand-over to pay.
+    fn splits(&self, threads: usize) -> bool {
+        threads > 1 && self.len() >= SPLIT_MIN_CELLS && self.st.rows >= 4 && self.st.cols >= 4
+    }
+
+    fn residual(&mut self, split: bool) {
+        let Level { st, b, x, r, .. } = self;
+        match (self.nine, split) {
+            (true, false) => residual::<true>(st, b, x, r),
+            (false, false) => residual::<false>(st, b, x, r),
+            (true, true) => residual_split::<true>(st, b, x, r),
+            (false, true) => residual_split::<false>(st, b, x, r),
         }
     }
 
-    /// One smoothing sweep: rows (even, odd) then columns (even, odd), or the reverse.
-    fn smooth(&mut self, forward: bool, alternating: bool) {
+    /// One smoothing sweep: rows (even, odd) then columns (even, odd), or the reverse; each
+    /// pass in two halves on two threads when `split` (the same answer, bit for bit).
+    fn smooth(&mut self, forward: bool, alternating: bool, split: bool) {
         // (rows, colour) blocks in order; the reverse sweep runs them backwards.
         let order: &[(bool, usize)] = match (forward, alternating) {
             (true, true) => &[(true, 0), (true, 1), (false, 0), (false, 1)],
@@ -1212,13 +1299,16 @@ impl Level {
             (false, true) => &[(false, 1), (false, 0), (true, 1), (true, 0)],
             (false, false) => &[(true, 1), (true, 0)],
         };
+        if split && self.split_lines.len() < self.len() {
+            self.split_lines = vec![0.0; self.len()];
+        }
         for &(rows, colour) in order {
-            self.solve_lines(rows, colour);
+            self.solve_lines(rows, colour, split);
         }
     }
 
     /// Solves the rows (`rows`) or the columns of one colour exactly.
-    fn solve_lines(&mut self, rows: bool, colour: usize) {
+    fn solve_lines(&mut self, rows: bool, colour: usize, split: bool) {
         let Level {
             st,
             nine,
@@ -1227,22 +1317,65 @@ impl Level {
             b,
             x,
             lines,
+            split_lines: out,
             ..
         } = self;
-        match (rows, *nine) {
-            (true, true) => row_lines::<true>(st, xlines, b, x, colour, lines),
-            (true, false) => row_lines::<false>(st, xlines, b, x, colour, lines),
-            (false, true) => column_lines::<true>(st, ylines, b, x, colour, lines),
-            (false, false) => column_lines::<false>(st, ylines, b, x, colour, lines),
+        match (rows, *nine, split) {
+            (true, true, false) => row_lines::<true>(st, xlines, b, x, colour, lines),
+            (true, false, false) => row_lines::<false>(st, xlines, b, x, colour, lines),
+            (true, true, true) => row_lines_split::<true>(st, xlines, b, x, colour, out),
+            (true, false, true) => row_lines_split::<false>(st, xlines, b, x, colour, out),
+            // Split by columns, each half into a buffer of its own, the column lines took
+            // longer on two threads than in place on one (0.72 against 0.57 ms at 512²):
+            // they run whole.
+            (false, true, _) => column_lines::<true>(st, ylines, b, x, colour, lines),
+            (false, false, _) => column_lines::<false>(st, ylines, b, x, colour, lines),
         }
     }
 }
 
+/// Levels of at least this many cells split each pass of a cycle (the line solves, the
+/// residual, the transfers) in two halves, one a thread, when the options give two: below it a
+/// pass takes a few tens of microseconds and the hand-over (2-5 µs) would not pay.
+const SPLIT_MIN_CELLS: usize = 128 * 128;
+
+/// `v` (a padded level's values) cut before row `row`: the rows above it (and the leading
+/// padding), and the rest.
+fn split_at_row(v: &mut [f32], cols: usize, row: usize) -> (&mut [f32], &mut [f32]) {
+    v.split_at_mut(pad(cols) + row * cols)
+}
+
 /// `out = b − A x` on a padded level.
 fn residual<const NINE: bool>(st: &Stencil<f32>, b: &[f32], x: &[f32], out: &mut [f32]) {
+    residual_rows::<NINE>(st, b, x, out, 0, 0..st.rows);
+}
+
+/// [`residual`] in two halves of rows, one a thread.
+fn residual_split<const NINE: bool>(st: &Stencil<f32>, b: &[f32], x: &[f32], out: &mut [f32]) {
+    let (rows, cols) = (st.rows, st.cols);
+    let half = rows / 2;
+    let (top, bottom) = split_at_row(out, cols, half);
+    let bottom_at = top.len();
+    parallel::join(
+        true,
+        || residual_rows::<NINE>(st, b, x, top, 0, 0..half),
+        || residual_rows::<NINE>(st, b, x, bottom, bottom_at, half..rows),
+    );
+}
+
+/// [`residual`] on the rows `rows`, into `out`, which holds the padded level's values from
+/// index `out_at` on.
+fn residual_rows<const NINE: bool>(
+    st: &Stencil<f32>,
+    b: &[f32],
+    x: &[f32],
+    out: &mut [f32],
+    out_at: usize,
+    rows: std::ops::Range<usize>,
+) {
     let cols = st.cols;
     let p = pad(cols);
-    for k in p..p + st.rows * cols {
+    for k in p + rows.start * cols..p + rows.end * cols {
         let mut ax = st.c[k] * x[k]
             + st.e[k] * x[k + 1]
             + st.e[k - 1] * x[k - 1]
@@ -1254,7 +1387,7 @@ fn residual<const NINE: bool>(st: &Stencil<f32>, b: &[f32], x: &[f32], out: &mut
                 + st.sw[k] * x[k + cols - 1]
                 + st.sw[k - cols + 1] * x[k - cols + 1];
         }
-        out[k] = b[k] - ax;
+        out[k - out_at] = b[k] - ax;
     }
 }
 
@@ -1298,8 +1431,14 @@ fn vertical_rhs<const NINE: bool>(
 /// weight, then x to the south-east, north-west, south-west and north-east.
 #[inline(always)]
 fn corners<'a>(st: &'a Stencil<f32>, x: &'a [f32], k0: usize) -> [&'a [f32]; 8] {
+    corners_of(st, x, k0, st.cols)
+}
+
+/// [`corners`] of the `len` cells from `k0` (part of a row).
+#[inline(always)]
+fn corners_of<'a>(st: &'a Stencil<f32>, x: &'a [f32], k0: usize, len: usize) -> [&'a [f32]; 8] {
     let n = st.cols;
-    let w = |v, at| window(v, at, n);
+    let w = |v, at| window(v, at, len);
     [
         w(&st.se, k0),
         w(&st.se, k0 - n - 1),
@@ -1331,25 +1470,99 @@ fn row_lines<const NINE: bool>(
 ) {
     let mut r = colour;
     while r < st.rows {
-        if r + 2 * (ROW_GROUP - 1) < st.rows {
+        let g = if r + 2 * (ROW_GROUP - 1) < st.rows {
             row_group::<NINE, ROW_GROUP>(st, f, b, x, r, h);
-            r += 2 * ROW_GROUP;
+            ROW_GROUP
         } else {
             row_group::<NINE, 1>(st, f, b, x, r, h);
-            r += 2;
-        }
+            1
+        };
+        store_rows(x, 0, h, r, g, st.cols);
+        r += 2 * g;
     }
 }
 
-/// Solves the rows `r, r + 2, ..., r + 2 (G − 1)`: each row's right-hand side first
-/// (vectorised, into `G` rows of `h`), then the `G` forward and backward recurrences side by
-/// side, then the rows stored.
+/// Writes the first `g` rows of `h` into the rows `r, r + 2, ...` of `x`, which holds a padded
+/// level's values from index `x_at` on.
+fn store_rows(x: &mut [f32], x_at: usize, h: &[f32], r: usize, g: usize, cols: usize) {
+    let p = pad(cols);
+    for (j, row) in h.chunks_exact(cols).take(g).enumerate() {
+        let k0 = p + (r + 2 * j) * cols - x_at;
+        x[k0..k0 + cols].copy_from_slice(row);
+    }
+}
+
+/// [`row_lines`] with the colour's rows in two halves, one a thread: each half's rows solved
+/// into its part of `out` (the other colour, all they read, is not written meanwhile), then
+/// stored, again a half a thread.
+fn row_lines_split<const NINE: bool>(
+    st: &Stencil<f32>,
+    f: &LineFactors,
+    b: &[f32],
+    x: &mut [f32],
+    colour: usize,
+    out: &mut [f32],
+) {
+    let (rows, cols) = (st.rows, st.cols);
+    // The colour's rows are colour, colour + 2, ...: `count` of them.
+    let count = (rows + 1).saturating_sub(colour) / 2;
+    let half = count / 2;
+    let (top, bottom) = out[..count * cols].split_at_mut(half * cols);
+    {
+        let x = &*x;
+        parallel::join(
+            true,
+            || rows_into::<NINE>(st, f, b, x, colour, 0..half, top),
+            || rows_into::<NINE>(st, f, b, x, colour + 2 * half, half..count, bottom),
+        );
+    }
+    let first_below = colour + 2 * half;
+    let (x_top, x_bottom) = split_at_row(x, cols, first_below);
+    let bottom_at = x_top.len();
+    parallel::join(
+        true,
+        || store_rows(x_top, 0, top, colour, half, cols),
+        || store_rows(x_bottom, bottom_at, bottom, first_below, count - half, cols),
+    );
+}
+
+/// Solves the colour's rows `first, first + 2, ...` (`lines.len()` of them; `lines` only
+/// counts them) into consecutive rows of `out`, [`ROW_GROUP`] at a time, the last few one by
+/// one.
+fn rows_into<const NINE: bool>(
+    st: &Stencil<f32>,
+    f: &LineFactors,
+    b: &[f32],
+    x: &[f32],
+    first: usize,
+    lines: std::ops::Range<usize>,
+    out: &mut [f32],
+) {
+    let cols = st.cols;
+    let count = lines.len();
+    let mut done = 0;
+    while done < count {
+        let h = &mut out[done * cols..];
+        let r = first + 2 * done;
+        done += if done + ROW_GROUP <= count {
+            row_group::<NINE, ROW_GROUP>(st, f, b, x, r, h);
+            ROW_GROUP
+        } else {
+            row_group::<NINE, 1>(st, f, b, x, r, h);
+            1
+        };
+    }
+}
+
+/// Solves the rows `r, r + 2, ..., r + 2 (G − 1)` into the first `G` rows of `h`: each row's
+/// right-hand side first (vectorised), then the `G` forward and backward recurrences side by
+/// side.
 #[inline(always)]
 fn row_group<const NINE: bool, const G: usize>(
     st: &Stencil<f32>,
     f: &LineFactors,
     b: &[f32],
-    x: &mut [f32],
+    x: &[f32],
     r: usize,
     h: &mut [f32],
 ) {
@@ -1376,9 +1589,6 @@ fn row_group<const NINE: bool, const G: usize>(
             chain[j] = hs[j][c] - up[j][c] * chain[j];
             hs[j][c] = chain[j];
         }
-    }
-    for (hj, &k0) in hs.iter().zip(&start) {
-        x[k0..k0 + cols].copy_from_slice(hj);
     }
 }
 
@@ -1541,8 +1751,9 @@ impl Multigrid {
         let diag = system.diagonal();
         // The finest level's line factors and islands, and the coarse levels, each need only
         // the system: on two threads they are built side by side.
-        let ((fine, islands), (coarse, transfers, current)) = parallel::join(
+        let ((coarse, transfers, current), (fine, islands)) = parallel::join(
             options.threads > 1,
+            || coarse_levels(system, &diag),
             || {
                 let islands = if options.islands {
                     Islands::find(system, &diag)
@@ -1551,7 +1762,6 @@ impl Multigrid {
                 };
                 (Level::new(fine_stencil(system, &diag), false), islands)
             },
-            || coarse_levels(system, &diag),
         );
         let mut levels = vec![fine];
         levels.extend(coarse);
@@ -1644,10 +1854,12 @@ impl Multigrid {
     /// Full multigrid for `b`, into `x`.
     fn full_multigrid(&mut self, b: &[f64], x: &mut [f64]) {
         self.load_rhs(b);
+        let threads = self.options.threads;
         for l in 0..self.transfers.len() {
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
             let f = &fine[l];
-            self.transfers[l].restrict(&f.b, f.st.cols, &mut coarse[0].b);
+            let split = coarse[0].splits(threads);
+            self.transfers[l].restrict(&f.b, f.st.cols, &mut coarse[0].b, split);
         }
         let last = self.levels.len() - 1;
         self.cycle(last, true);
@@ -1655,8 +1867,8 @@ impl Multigrid {
             {
                 let (fine, coarse) = self.levels.split_at_mut(l + 1);
                 let f = &mut fine[l];
-                let cols = f.st.cols;
-                self.transfers[l].prolong(&coarse[0].x, &mut f.x, cols, false);
+                let (cols, split) = (f.st.cols, f.splits(threads));
+                self.transfers[l].prolong(&coarse[0].x, &mut f.x, cols, false, split);
             }
             self.cycle(l, false);
         }
@@ -1690,9 +1902,10 @@ impl Multigrid {
                     if zero {
                         level.x.iter_mut().for_each(|v| *v = 0.0);
                     }
+                    let split = level.splits(opts.threads);
                     for _ in 0..FALLBACK_SWEEPS {
-                        level.smooth(true, true);
-                        level.smooth(false, true);
+                        level.smooth(true, true, split);
+                        level.smooth(false, true, split);
                     }
                 }
             }
@@ -1700,19 +1913,21 @@ impl Multigrid {
         }
         {
             let level = &mut self.levels[l];
+            let split = level.splits(opts.threads);
             if zero {
                 level.x.iter_mut().for_each(|v| *v = 0.0);
             }
             for _ in 0..sweeps {
-                level.smooth(true, opts.alternating);
+                level.smooth(true, opts.alternating, split);
             }
             if l == 0 {
                 self.islands.solve(level, true);
             }
-            level.residual();
+            level.residual(split);
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
             let f = &fine[l];
-            self.transfers[l].restrict(&f.r, f.st.cols, &mut coarse[0].b);
+            let coarse_split = coarse[0].splits(opts.threads);
+            self.transfers[l].restrict(&f.r, f.st.cols, &mut coarse[0].b, coarse_split);
         }
         self.cycle(l + 1, true);
         if opts.w_cycle && l + 1 < last {
@@ -1720,13 +1935,13 @@ impl Multigrid {
         }
         let (fine, coarse) = self.levels.split_at_mut(l + 1);
         let f = &mut fine[l];
-        let cols = f.st.cols;
-        self.transfers[l].prolong(&coarse[0].x, &mut f.x, cols, true);
+        let (cols, split) = (f.st.cols, f.splits(opts.threads));
+        self.transfers[l].prolong(&coarse[0].x, &mut f.x, cols, true, split);
         if l == 0 {
             self.islands.solve(f, false);
         }
         for _ in 0..sweeps {
-            f.smooth(false, opts.alternating);
+            f.smooth(false, opts.alternating, split);
         }
     }
 }
@@ -2435,7 +2650,10 @@ mod tests {
 
     #[test]
     fn two_threads_give_the_same_answer_bit_for_bit() {
-        let (rows, cols) = (66, 90);
+        // Large enough that the finest level's passes split (`SPLIT_MIN_CELLS`); odd rows, so
+        // that the colours' halves differ in size.
+        let (rows, cols) = (131, 150);
+        assert!(rows * cols >= SPLIT_MIN_CELLS);
         let readings = sample(rows, cols, 8, |r, c| {
             50.0 + 0.3 * r - 0.2 * c + (0.2 * c).sin()
         });
@@ -2452,13 +2670,19 @@ mod tests {
         };
         let one = solve(1);
         assert!(one.converged && one.iterations > 3, "{}", one.iterations);
-        for threads in [2, 5] {
-            let many = solve(threads);
+        // In a pool of two the halves run side by side; outside one, one after the other.
+        let pool = crate::parallel::Pool::new(2, "test", || {}).unwrap_or_else(|e| panic!("{e}"));
+        for (threads, in_pool) in [(2, true), (5, true), (2, false)] {
+            let many = if in_pool {
+                pool.run(|| solve(threads))
+            } else {
+                solve(threads)
+            };
             assert_eq!(many.iterations, one.iterations, "{threads} threads");
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert!(
                 bits(&many.elevation_m) == bits(&one.elevation_m),
-                "{threads} threads"
+                "{threads} threads, in a pool: {in_pool}"
             );
         }
     }
@@ -2534,16 +2758,25 @@ mod tests {
             let fine = padded(rows * cols, cols, &|i| ((i * 37) % 11) as f32 - 5.0);
             let coarse = padded(crows * ccols, ccols, &|i| ((i * 13) % 7) as f32 - 3.0);
             let (mut r1, mut r2) = (coarse.clone(), coarse.clone());
-            t.restrict_halved(&fine, cols, &mut r1);
+            t.restrict_halved(&fine, cols, &mut r1, false);
             t.restrict_parents(&fine, cols, &mut r2);
             assert!(max_diff32(&r1, &r2) < 1e-5, "{rows} x {cols}: restrict");
             let (mut p1, mut p2) = (fine.clone(), fine.clone());
-            t.prolong_halved(&coarse, &mut p1, cols, true);
+            t.prolong_halved(&coarse, &mut p1, cols, true, false);
             t.prolong_parents(&coarse, &mut p2, cols, true);
             assert!(p1 == p2, "{rows} x {cols}: prolong");
+            // In two halves of rows, on two threads: the same values.
+            let pool =
+                crate::parallel::Pool::new(2, "test", || {}).unwrap_or_else(|e| panic!("{e}"));
+            let (mut r3, mut p3) = (coarse.clone(), fine.clone());
+            pool.run(|| {
+                t.restrict_halved(&fine, cols, &mut r3, true);
+                t.prolong_halved(&coarse, &mut p3, cols, true, true);
+            });
+            assert!(r3 == r1 && p3 == p1, "{rows} x {cols}: split");
             // <R f, c> = <f, P c>.
             let mut pc = vec![0.0f32; fine.len()];
-            t.prolong(&coarse, &mut pc, cols, false);
+            t.prolong(&coarse, &mut pc, cols, false, false);
             let dot32 = |a: &[f32], b: &[f32]| -> f64 {
                 a.iter()
                     .zip(b)
