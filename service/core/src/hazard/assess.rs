@@ -269,57 +269,92 @@ pub fn select_with_egress(
     }
     let mut checks = 0usize;
     let mut failure: Option<EgressError> = None;
-    let mut check = |row: usize, col: usize| -> Egress {
-        checks += 1;
-        let start = if on_egress_map {
-            let (east_m, north_m) = layers.geometry.cell_centre(row, col);
-            match map_geometry.cell_of(east_m, north_m) {
-                Some(cell) => cell,
-                None => {
-                    return Egress {
-                        feasible: false,
-                        length_m: 0.0,
-                        reach_m: 0.0,
-                        waypoints_m: Vec::new(),
-                        reason: Some(format!(
+    let split = request.threads > 1;
+    let mut check = |candidates: &[(usize, usize)]| -> Vec<Egress> {
+        checks += candidates.len();
+        // Where each check starts on the egress map, and the outcomes the cache keeps.
+        let mut outcomes: Vec<Option<Egress>> = Vec::with_capacity(candidates.len());
+        let mut to_plan: Vec<(usize, (usize, usize))> = Vec::new();
+        for &(row, col) in candidates {
+            let start = if on_egress_map {
+                let (east_m, north_m) = layers.geometry.cell_centre(row, col);
+                match map_geometry.cell_of(east_m, north_m) {
+                    Some(cell) => cell,
+                    None => {
+                        outcomes.push(Some(refused(format!(
                             "the site ({east_m:.1}, {north_m:.1}) m lies outside the egress map"
-                        )),
-                    };
+                        ))));
+                        continue;
+                    }
                 }
+            } else {
+                (row, col)
+            };
+            if let Some(c) = cache.as_deref_mut() {
+                c.recent_m.push(map_geometry.cell_centre(start.0, start.1));
+                if let Some(kept) = c.outcomes.get(&start) {
+                    c.hits += 1;
+                    outcomes.push(Some(kept.clone()));
+                    continue;
+                }
+                c.misses += 1;
             }
+            to_plan.push((outcomes.len(), start));
+            outcomes.push(None);
+        }
+        // The searches are independent: in two halves, one a thread, where there are.
+        let plan_all =
+            |starts: Vec<(usize, (usize, usize))>, planner: &mut Planner<'_>| -> Vec<Planned> {
+                starts
+                    .into_iter()
+                    .map(|(at, start)| {
+                        let planned = planner.plan(start, &egress_request).map(planned_egress);
+                        (at, start, planned)
+                    })
+                    .collect()
+            };
+        let planned = if split && to_plan.len() > 1 {
+            let second = to_plan.split_off(to_plan.len() / 2);
+            let halves = crate::parallel::on_threads(vec![to_plan, second], |starts| {
+                match Planner::new(map_elevation_m, map_geometry, rover).and_then(|mut p| {
+                    p.set_heuristic_weight(EGRESS_HEURISTIC_WEIGHT)?;
+                    Ok(p)
+                }) {
+                    Ok(mut planner) => plan_all(starts, &mut planner),
+                    Err(e) => starts
+                        .into_iter()
+                        .map(|(at, start)| (at, start, Err(e.clone())))
+                        .collect(),
+                }
+            });
+            halves.into_iter().flatten().collect()
         } else {
-            (row, col)
+            plan_all(to_plan, &mut planner)
         };
-        if let Some(c) = cache.as_deref_mut() {
-            c.recent_m.push(map_geometry.cell_centre(start.0, start.1));
-            if let Some(kept) = c.outcomes.get(&start) {
-                c.hits += 1;
-                return kept.clone();
-            }
-            c.misses += 1;
-        }
-        match planner.plan(start, &egress_request) {
-            Ok(plan) => {
-                let egress = planned_egress(plan);
-                if let Some(c) = cache.as_deref_mut()
-                    && c.outcomes.len() < EGRESS_CACHE_MAX
-                {
-                    c.outcomes.insert(start, egress.clone());
+        for (at, start, result) in planned {
+            let egress = match result {
+                Ok(egress) => {
+                    if let Some(c) = cache.as_deref_mut()
+                        && c.outcomes.len() < EGRESS_CACHE_MAX
+                    {
+                        c.outcomes.insert(start, egress.clone());
+                    }
+                    egress
                 }
-                egress
-            }
-            Err(e) => {
-                let reason = e.to_string();
-                failure.get_or_insert(e);
-                Egress {
-                    feasible: false,
-                    length_m: 0.0,
-                    reach_m: 0.0,
-                    waypoints_m: Vec::new(),
-                    reason: Some(reason),
+                Err(e) => {
+                    let reason = e.to_string();
+                    failure.get_or_insert(e);
+                    refused(reason)
                 }
+            };
+            if let Some(slot) = outcomes.get_mut(at) {
+                *slot = Some(egress);
             }
         }
+        outcomes
+            .into_iter()
+            .map(|o| o.unwrap_or_else(|| refused("the egress check was not run".into())))
+            .collect()
     };
     let selection = sites::select(layers, lander, request, Some(&mut check));
     if let Some(e) = failure
@@ -329,6 +364,21 @@ pub fn select_with_egress(
         return Err(e.into());
     }
     Ok((selection, checks))
+}
+
+/// One planned egress check: its place among the checks asked for, its start on the egress
+/// map, and the planner's answer.
+type Planned = (usize, (usize, usize), Result<Egress, EgressError>);
+
+/// An egress refused for `reason`.
+fn refused(reason: String) -> Egress {
+    Egress {
+        feasible: false,
+        length_m: 0.0,
+        reach_m: 0.0,
+        waypoints_m: Vec::new(),
+        reason: Some(reason),
+    }
 }
 
 #[cfg(test)]
@@ -425,6 +475,34 @@ mod tests {
         )
         .unwrap();
         assert!(off.selection.sites.is_empty());
+    }
+
+    #[test]
+    fn egress_checks_side_by_side_give_the_same_sites() {
+        let (window, wide) = window_and_wide();
+        let (z_window, z_wide) = (sample(&window), sample(&wide));
+        let input = unlit(&z_window, &window);
+        let (lander, rover) = (LanderModel::default(), RoverModel::default());
+        let run = |threads: usize| {
+            let request = SiteRequest {
+                top_k: 4,
+                threads,
+                ..SiteRequest::default()
+            };
+            let map = EgressMap {
+                elevation_m: &z_wide,
+                geometry: &wide,
+                cache: None,
+            };
+            assess_with_egress_map(&input, &lander, &rover, &request, 100.0, None, Some(map))
+                .unwrap()
+        };
+        let one = run(1);
+        assert_eq!(one.selection.sites.len(), 4, "{:?}", one.selection);
+        let pool = crate::parallel::Pool::new(2, "test", || {}).unwrap();
+        let two = pool.run(|| run(2));
+        assert_eq!(two.selection, one.selection);
+        assert_eq!(two.egress_checks, one.egress_checks);
     }
 
     #[test]

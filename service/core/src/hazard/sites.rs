@@ -173,13 +173,17 @@ pub struct SiteSelection {
     pub refused_egress: usize,
 }
 
-/// Selects sites from `layers`. `egress(row, col)` checks the rover egress from a candidate
-/// (None: egress is not checked).
+/// The rover egress checks of candidates (row, col), one outcome each, in their order.
+pub type EgressChecks<'a> = dyn FnMut(&[(usize, usize)]) -> Vec<Egress> + 'a;
+
+/// Selects sites from `layers`. `egress` checks the rover egress from candidates (None: egress
+/// is not checked); it is handed them a few at a time, as many as could still all be needed,
+/// so that it may check them side by side (see the loop below).
 pub fn select(
     layers: &HazardLayers,
     lander: &LanderModel,
     request: &SiteRequest,
-    mut egress: Option<&mut dyn FnMut(usize, usize) -> Egress>,
+    mut egress: Option<&mut EgressChecks<'_>>,
 ) -> SiteSelection {
     let g = &layers.geometry;
     let (rows, cols) = (g.rows, g.cols);
@@ -297,50 +301,80 @@ pub fn select(
         refused_exact: 0,
         refused_egress: 0,
     };
-    while let Some(Ranked((_, i))) = ranked.pop() {
-        if out.sites.len() >= request.top_k
-            || out.checked >= request.max_checks
-            || out.refused_egress >= request.max_egress_checks
-        {
+    // In rank order, each candidate is checked exactly, then for its egress; a site or an
+    // egress refusal suppresses the same disc (a refused egress is as blocked from the
+    // neighbours), so which candidates reach the egress check does not depend on its
+    // outcomes, only when the selection stops does. The candidates go to the egress check in
+    // waves of as many as could all still be needed (neither the site count nor the refusal
+    // count can reach its limit before a wave's last one), which makes the outcome, the counts
+    // and the checks asked for the same as one candidate at a time.
+    let mut exhausted = false;
+    while !exhausted {
+        let wanted = request.top_k.saturating_sub(out.sites.len());
+        let wave_len = if egress.is_some() {
+            wanted.min(request.max_egress_checks.saturating_sub(out.refused_egress))
+        } else {
+            wanted
+        };
+        if wave_len == 0 {
             break;
         }
-        if suppressed[i] {
-            continue;
-        }
-        out.checked += 1;
-        let Some(mut site) = check_exactly(layers, lander, request, i, &shadow_maps) else {
-            out.refused_exact += 1;
-            suppress(i, refused_cells, &mut suppressed);
-            continue;
-        };
-        let (mut sum, mut weight) = base_terms(i, site.tilt_deg);
-        if let Some(p) = site.solar_power {
-            sum += w.illumination * p;
-            weight += w.illumination;
-        }
-        if let Some(check) = egress.as_mut() {
-            let e = check(site.row, site.col);
-            if !e.feasible {
-                out.refused_egress += 1;
-                if first_egress_reason.is_none() {
-                    first_egress_reason = e.reason.clone();
-                }
-                // The egress from its neighbours is as blocked: suppress like a site.
-                suppress(i, sep_cells, &mut suppressed);
+        let mut wave: Vec<(Site, f64, f64)> = Vec::with_capacity(wave_len);
+        while wave.len() < wave_len {
+            if out.checked >= request.max_checks {
+                exhausted = true;
+                break;
+            }
+            let Some(Ranked((_, i))) = ranked.pop() else {
+                exhausted = true;
+                break;
+            };
+            if suppressed[i] {
                 continue;
             }
-            let straightness = if e.length_m > 0.0 {
-                (e.reach_m / e.length_m).clamp(0.0, 1.0)
-            } else {
-                1.0
+            out.checked += 1;
+            let Some(site) = check_exactly(layers, lander, request, i, &shadow_maps) else {
+                out.refused_exact += 1;
+                suppress(i, refused_cells, &mut suppressed);
+                continue;
             };
-            sum += w.egress * straightness;
-            weight += w.egress;
-            site.egress = Some(e);
+            let (mut sum, mut weight) = base_terms(i, site.tilt_deg);
+            if let Some(p) = site.solar_power {
+                sum += w.illumination * p;
+                weight += w.illumination;
+            }
+            suppress(i, sep_cells, &mut suppressed);
+            wave.push((site, sum, weight));
         }
-        site.score = sum / weight.max(f64::MIN_POSITIVE);
-        suppress(i, sep_cells, &mut suppressed);
-        out.sites.push(site);
+        let outcomes: Vec<Option<Egress>> = match egress.as_mut() {
+            Some(check) => {
+                let starts: Vec<(usize, usize)> =
+                    wave.iter().map(|(site, ..)| (site.row, site.col)).collect();
+                check(&starts).into_iter().map(Some).collect()
+            }
+            None => wave.iter().map(|_| None).collect(),
+        };
+        for ((mut site, mut sum, mut weight), e) in wave.into_iter().zip(outcomes) {
+            if let Some(e) = e {
+                if !e.feasible {
+                    out.refused_egress += 1;
+                    if first_egress_reason.is_none() {
+                        first_egress_reason = e.reason.clone();
+                    }
+                    continue;
+                }
+                let straightness = if e.length_m > 0.0 {
+                    (e.reach_m / e.length_m).clamp(0.0, 1.0)
+                } else {
+                    1.0
+                };
+                sum += w.egress * straightness;
+                weight += w.egress;
+                site.egress = Some(e);
+            }
+            site.score = sum / weight.max(f64::MIN_POSITIVE);
+            out.sites.push(site);
+        }
     }
     out.sites
         .sort_by(|a, b| b.score.total_cmp(&a.score).then(a.row.cmp(&b.row)));
@@ -618,15 +652,20 @@ mod tests {
             ..SiteRequest::default()
         };
         let mut calls = 0;
-        let mut refuse_first = |_r: usize, _c: usize| {
-            calls += 1;
-            Egress {
-                feasible: calls > 1,
-                length_m: 10.0,
-                reach_m: 9.0,
-                waypoints_m: vec![],
-                reason: None,
-            }
+        let mut refuse_first = |starts: &[(usize, usize)]| {
+            starts
+                .iter()
+                .map(|_| {
+                    calls += 1;
+                    Egress {
+                        feasible: calls > 1,
+                        length_m: 10.0,
+                        reach_m: 9.0,
+                        waypoints_m: vec![],
+                        reason: None,
+                    }
+                })
+                .collect()
         };
         let sel = select(&layers, &lander, &request, Some(&mut refuse_first));
         assert_eq!(sel.sites.len(), 1);
@@ -637,6 +676,50 @@ mod tests {
             sel.sites[0].yaw_deg
         );
         assert!(sel.sites[0].solar_power.unwrap() > 0.9);
+    }
+
+    #[test]
+    fn egress_checks_come_in_waves_of_what_could_still_be_needed() {
+        let g = GridGeometry::new(0.0, 0.0, 0.25, 80, 80).unwrap();
+        let z = vec![1.0f32; g.len()];
+        let lander = LanderModel::default();
+        let layers = layers_of(&z, &g, &lander, &[]);
+        let request = SiteRequest {
+            top_k: 3,
+            max_egress_checks: 2,
+            ..SiteRequest::default()
+        };
+        // The second and fourth candidates refused.
+        let mut waves: Vec<usize> = Vec::new();
+        let mut calls = 0;
+        let mut refuse = |starts: &[(usize, usize)]| {
+            waves.push(starts.len());
+            starts
+                .iter()
+                .map(|_| {
+                    calls += 1;
+                    Egress {
+                        feasible: calls != 2 && calls != 4,
+                        length_m: 10.0,
+                        reach_m: 9.0,
+                        waypoints_m: vec![],
+                        reason: (calls == 2 || calls == 4).then(|| format!("blocked {calls}")),
+                    }
+                })
+                .collect()
+        };
+        let sel = select(&layers, &lander, &request, Some(&mut refuse));
+        // Three wanted, at most two refusals: a wave of 2 (the second refused), then of 1
+        // (one refusal left; a site), then of 1 (refused: the limit), and nothing after it,
+        // as one at a time would have gone.
+        assert_eq!(waves, vec![2, 1, 1]);
+        assert_eq!((sel.sites.len(), sel.refused_egress), (2, 2));
+        assert_eq!(sel.checked, 4);
+        assert!(
+            sel.reasons.iter().any(|r| r.contains("blocked 2")),
+            "{:?}",
+            sel.reasons
+        );
     }
 
     #[test]
