@@ -40,7 +40,9 @@
 //!    Among the yaws that pass, the one with the most panel power wins (then the least tilt).
 //! 3. The egress check (a closure, so that this module needs no planner) runs on the candidates
 //!    that pass, in order, until `top_k` sites have a feasible egress or `max_checks` candidates
-//!    have been tried. The returned sites are ordered by their final score.
+//!    have been tried. It is handed them in waves of as many as could all still be needed, so
+//!    that it can run a wave's searches side by side; the outcome is the same as one at a time.
+//!    The returned sites are ordered by their final score.
 
 // Every index is a cell of the layers' grid, from the layers themselves or checked against the
 // grid's extent.
