@@ -131,6 +131,12 @@ pub fn set_own_nice(nice: i32) -> bool {
     set.is_ok()
 }
 
+/// Pause hints a keep-awake spinner runs between yields (~1-2 µs). The kernel gives the CPU
+/// of a thread that yields to the next runnable one, SCHED_IDLE or not, until its next tick:
+/// the fusion pool's idle workers wait for work by yielding, and without the spinners'
+/// own yields a worker lost up to a tick each time, which was the split passes' whole gain.
+const SPINS_PER_YIELD: usize = 64;
+
 /// Keeps every CPU this process may run on out of its idle state, so that a latency-critical
 /// thread woken by a frame starts at once. On a virtual machine an idle vCPU halts and returns
 /// to the host, which must schedule it again before the woken thread can run: measured on the
@@ -140,12 +146,6 @@ pub fn set_own_nice(nice: i32) -> bool {
 /// per CPU spins (with the CPU's pause hint) only when nothing else wants that CPU, and any
 /// normal or real-time thread that wakes there preempts it at once. The price is power: the
 /// CPUs never sleep while pinpointd runs (`pipeline.keep_cores_awake = false` lets them).
-/// Pause hints a keep-awake spinner runs between yields (~1-2 µs). The kernel gives the CPU
-/// of a thread that yields to the next runnable one, SCHED_IDLE or not, until its next tick:
-/// the fusion pool's idle workers wait for work by yielding, and without the spinners'
-/// own yields a worker lost up to a tick each time, which was the split passes' whole gain.
-const SPINS_PER_YIELD: usize = 64;
-
 #[derive(Debug)]
 pub struct KeepAwake {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,

@@ -254,12 +254,16 @@ pub fn select_with_egress(
         geometry: map_geometry,
         mut cache,
     } = map;
-    // Checks the request once, up front, so that a bad one is an error and not a refusal.
-    let mut planner = Planner::new(map_elevation_m, map_geometry, rover)?;
     // The check decides feasibility, which weighted A* decides exactly as plain A* does, with
     // a path at most EGRESS_HEURISTIC_WEIGHT times the cheapest and far fewer states on rough
     // ground.
-    planner.set_heuristic_weight(EGRESS_HEURISTIC_WEIGHT)?;
+    let new_planner = || {
+        let mut planner = Planner::new(map_elevation_m, map_geometry, rover)?;
+        planner.set_heuristic_weight(EGRESS_HEURISTIC_WEIGHT)?;
+        Ok::<_, EgressError>(planner)
+    };
+    // Checks the request once, up front, so that a bad one is an error and not a refusal.
+    let mut planner = new_planner()?;
     if !(egress_m.is_finite() && egress_m > 0.0) {
         return Err(EgressError::BadDistance(egress_m).into());
     }
@@ -314,20 +318,21 @@ pub fn select_with_egress(
                     .collect()
             };
         let planned = if split && to_plan.len() > 1 {
+            // The second half on a planner of its own.
             let second = to_plan.split_off(to_plan.len() / 2);
-            let halves = crate::parallel::on_threads(vec![to_plan, second], |starts| {
-                match Planner::new(map_elevation_m, map_geometry, rover).and_then(|mut p| {
-                    p.set_heuristic_weight(EGRESS_HEURISTIC_WEIGHT)?;
-                    Ok(p)
-                }) {
-                    Ok(mut planner) => plan_all(starts, &mut planner),
-                    Err(e) => starts
+            let (mut first, second) = crate::parallel::join(
+                true,
+                || plan_all(to_plan, &mut planner),
+                || match new_planner() {
+                    Ok(mut other) => plan_all(second, &mut other),
+                    Err(e) => second
                         .into_iter()
                         .map(|(at, start)| (at, start, Err(e.clone())))
                         .collect(),
-                }
-            });
-            halves.into_iter().flatten().collect()
+                },
+            );
+            first.extend(second);
+            first
         } else {
             plan_all(to_plan, &mut planner)
         };

@@ -478,18 +478,9 @@ impl Transfer {
     /// runs without branches.
     fn restrict_halved(&self, fine: &[f32], cols: usize, coarse: &mut [f32], split: bool) {
         let (crows, ccols) = self.coarse_shape();
-        if split {
-            let half = crows / 2;
-            let (top, bottom) = split_at_row(coarse, ccols, half);
-            let bottom_at = top.len();
-            parallel::join(
-                true,
-                || self.restrict_halved_rows(fine, cols, top, 0, 0..half),
-                || self.restrict_halved_rows(fine, cols, bottom, bottom_at, half..crows),
-            );
-        } else {
-            self.restrict_halved_rows(fine, cols, coarse, 0, 0..crows);
-        }
+        by_row_halves(split, coarse, ccols, crows, |coarse, at, rows| {
+            self.restrict_halved_rows(fine, cols, coarse, at, rows);
+        });
     }
 
     /// [`Transfer::restrict_halved`] of the coarse rows `coarse_rows`, into `coarse`, which
@@ -536,18 +527,9 @@ impl Transfer {
         split: bool,
     ) {
         let rows = self.rows.lo.len();
-        if split {
-            let half = rows / 2;
-            let (top, bottom) = split_at_row(fine, cols, half);
-            let bottom_at = top.len();
-            parallel::join(
-                true,
-                || self.prolong_halved_rows(coarse, top, 0, cols, add, 0..half),
-                || self.prolong_halved_rows(coarse, bottom, bottom_at, cols, add, half..rows),
-            );
-        } else {
-            self.prolong_halved_rows(coarse, fine, 0, cols, add, 0..rows);
-        }
+        by_row_halves(split, fine, cols, rows, |fine, at, rows| {
+            self.prolong_halved_rows(coarse, fine, at, cols, add, rows);
+        });
     }
 
     /// [`Transfer::prolong_halved`] of the fine rows `fine_rows`, into `fine`, which holds the
@@ -1281,11 +1263,10 @@ impl Level {
 
     fn residual(&mut self, split: bool) {
         let Level { st, b, x, r, .. } = self;
-        match (self.nine, split) {
-            (true, false) => residual::<true>(st, b, x, r),
-            (false, false) => residual::<false>(st, b, x, r),
-            (true, true) => residual_split::<true>(st, b, x, r),
-            (false, true) => residual_split::<false>(st, b, x, r),
+        if self.nine {
+            residual::<true>(st, b, x, r, split);
+        } else {
+            residual::<false>(st, b, x, r, split);
         }
     }
 
@@ -1345,22 +1326,40 @@ fn split_at_row(v: &mut [f32], cols: usize, row: usize) -> (&mut [f32], &mut [f3
     v.split_at_mut(pad(cols) + row * cols)
 }
 
-/// `out = b − A x` on a padded level.
-fn residual<const NINE: bool>(st: &Stencil<f32>, b: &[f32], x: &[f32], out: &mut [f32]) {
-    residual_rows::<NINE>(st, b, x, out, 0, 0..st.rows);
-}
-
-/// [`residual`] in two halves of rows, one a thread.
-fn residual_split<const NINE: bool>(st: &Stencil<f32>, b: &[f32], x: &[f32], out: &mut [f32]) {
-    let (rows, cols) = (st.rows, st.cols);
+/// `work(part, part_at, rows)` writing the rows `0..rows` of `out` (a padded level of `cols`
+/// values a row): in two halves of rows, one a thread, when `split`, else whole. `part` holds
+/// `out` from index `part_at` on.
+fn by_row_halves(
+    split: bool,
+    out: &mut [f32],
+    cols: usize,
+    rows: usize,
+    work: impl Fn(&mut [f32], usize, std::ops::Range<usize>) + Sync,
+) {
+    if !split {
+        return work(out, 0, 0..rows);
+    }
     let half = rows / 2;
     let (top, bottom) = split_at_row(out, cols, half);
     let bottom_at = top.len();
     parallel::join(
         true,
-        || residual_rows::<NINE>(st, b, x, top, 0, 0..half),
-        || residual_rows::<NINE>(st, b, x, bottom, bottom_at, half..rows),
+        || work(top, 0, 0..half),
+        || work(bottom, bottom_at, half..rows),
     );
+}
+
+/// `out = b − A x` on a padded level, in two halves of rows when `split`.
+fn residual<const NINE: bool>(
+    st: &Stencil<f32>,
+    b: &[f32],
+    x: &[f32],
+    out: &mut [f32],
+    split: bool,
+) {
+    by_row_halves(split, out, st.cols, st.rows, |out, out_at, rows| {
+        residual_rows::<NINE>(st, b, x, out, out_at, rows);
+    });
 }
 
 /// [`residual`] on the rows `rows`, into `out`, which holds the padded level's values from
@@ -1431,14 +1430,8 @@ fn vertical_rhs<const NINE: bool>(
 /// weight, then x to the south-east, north-west, south-west and north-east.
 #[inline(always)]
 fn corners<'a>(st: &'a Stencil<f32>, x: &'a [f32], k0: usize) -> [&'a [f32]; 8] {
-    corners_of(st, x, k0, st.cols)
-}
-
-/// [`corners`] of the `len` cells from `k0` (part of a row).
-#[inline(always)]
-fn corners_of<'a>(st: &'a Stencil<f32>, x: &'a [f32], k0: usize, len: usize) -> [&'a [f32]; 8] {
     let n = st.cols;
-    let w = |v, at| window(v, at, len);
+    let w = |v, at| window(v, at, n);
     [
         w(&st.se, k0),
         w(&st.se, k0 - n - 1),
@@ -1750,7 +1743,8 @@ impl Multigrid {
         };
         let diag = system.diagonal();
         // The finest level's line factors and islands, and the coarse levels, each need only
-        // the system: on two threads they are built side by side.
+        // the system: on two threads they are built side by side, the longer half (the coarse
+        // chain) here, so that this thread does not wait on the other's.
         let ((coarse, transfers, current), (fine, islands)) = parallel::join(
             options.threads > 1,
             || coarse_levels(system, &diag),
