@@ -441,6 +441,7 @@ mod tests {
                 None,
                 &copy_inputs.params,
                 None,
+                1,
             )
             .unwrap_or_else(|e| panic!("{e}"));
             let build_ms = t.elapsed().as_secs_f64() * 1e3;

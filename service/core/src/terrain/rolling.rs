@@ -1015,6 +1015,7 @@ impl FusionInputs {
             self.image.as_deref(),
             &self.params,
             self.prior.as_ref().map(|(v, w)| (v.as_slice(), *w)),
+            self.threads,
         )
         .map_err(|e| match e {
             FusionError::NoReadings => RollingError::NoReadings,
@@ -1276,7 +1277,7 @@ fn check_config(c: &RollingDemConfig) -> Result<(), RollingError> {
     }
     // The MRF's own checks (weights, contrast, floor).
     let probe = [1.0, 0.0, 0.0, 0.0];
-    MrfSystem::paper_with_prior(2, 2, &probe, &[0.0; 4], None, &c.params, None)?;
+    MrfSystem::paper_with_prior(2, 2, &probe, &[0.0; 4], None, &c.params, None, 1)?;
     GridGeometry::new(0.0, 0.0, c.min_cell_size_m, c.rows, c.cols)?;
     Ok(())
 }

@@ -2258,56 +2258,59 @@ pub fn solve_with(
         .collect();
     let mut x = vec![0.0; n];
     let mut r = vec![0.0; n];
+    // The CG's vector work (the products with A, the updates and the sums) goes in two
+    // halves side by side on two threads (see `Halves`).
+    let halves = Halves {
+        parallel: mg.options.threads > 1,
+    };
     match initial {
         Some(x0) => {
             for (x, v) in x.iter_mut().zip(x0) {
                 *x = v - offset;
             }
             if mg.options.warm_full_multigrid {
-                correct_by_full_multigrid(mg, system, &b, &mut x, &mut r);
+                correct_by_full_multigrid(mg, system, &b, &mut x, &mut r, halves);
             }
         }
         None if mg.options.full_multigrid => mg.full_multigrid(&b, &mut x),
         None => {}
     }
-    residual_into(system, &x, &b, &mut r);
+    halves.residual(system, &x, &b, &mut r);
     let goal = tolerance * b_norm;
-    let mut rnorm = dot(&r, &r).sqrt();
+    let mut rnorm = halves.dot(&r, &r).sqrt();
     let mut iterations = 0;
     if rnorm > goal {
         let mut ap = vec![0.0; n];
         mg.load_rhs(&r);
         mg.precondition();
         let mut p: Vec<f64> = mg.preconditioned().iter().map(|&v| f64::from(v)).collect();
-        let mut rz = dot_f32(&r, mg.preconditioned());
+        let mut rz = halves.dot_f32(&r, mg.preconditioned());
         while iterations < max_iterations {
             iterations += 1;
-            system.apply(&p, &mut ap);
-            let pap = dot(&p, &ap);
+            halves.apply(system, &p, &mut ap);
+            let pap = halves.dot(&p, &ap);
             if !(pap.is_finite() && pap > 0.0) {
                 break;
             }
             let alpha = rz / pap;
-            for (x, p) in x.iter_mut().zip(&p) {
-                *x += alpha * p;
-            }
+            halves.axpy(&mut x, alpha, &p);
             // r -= α A p, its norm, and r loaded as the cycle's right-hand side, in one pass.
-            rnorm = step_residual(&mut r, &ap, alpha, mg.rhs_mut()).sqrt();
+            rnorm = halves
+                .step_residual(&mut r, &ap, alpha, mg.rhs_mut())
+                .sqrt();
             if rnorm <= goal {
                 break;
             }
             mg.precondition();
             let z = mg.preconditioned();
-            let rz_next = dot_f32(&r, z);
+            let rz_next = halves.dot_f32(&r, z);
             let beta = rz_next / rz;
             rz = rz_next;
-            for (p, z) in p.iter_mut().zip(z) {
-                *p = f64::from(*z) + beta * *p;
-            }
+            halves.new_direction(&mut p, z, beta);
         }
         // The true residual, not the recurrence's.
-        residual_into(system, &x, &b, &mut r);
-        rnorm = dot(&r, &r).sqrt();
+        halves.residual(system, &x, &b, &mut r);
+        rnorm = halves.dot(&r, &r).sqrt();
     }
     Ok(Solution {
         converged: rnorm <= goal,
@@ -2317,11 +2320,113 @@ pub fn solve_with(
     })
 }
 
-/// `r = b − A x`.
-fn residual_into(system: &MrfSystem, x: &[f64], b: &[f64], r: &mut [f64]) {
-    system.apply(x, r);
-    for (ri, bi) in r.iter_mut().zip(b) {
-        *ri = bi - *ri;
+/// The CG's vector operations, each in two fixed halves (the products with `A` by rows, the
+/// rest by cells), run side by side on two threads when `parallel` (inside a
+/// [`crate::parallel::Pool`]). A sum is the first half's plus the second's with one thread or
+/// two, so the solve gives the same answer bit for bit either way.
+#[derive(Debug, Clone, Copy)]
+struct Halves {
+    parallel: bool,
+}
+
+impl Halves {
+    /// Where vectors of `n` cells split: the middle, rounded down to whole lanes.
+    fn mid(n: usize) -> usize {
+        n / 2 / LANES * LANES
+    }
+
+    /// `out = A x`.
+    fn apply(self, system: &MrfSystem, x: &[f64], out: &mut [f64]) {
+        let (rows, cols) = (system.rows(), system.cols());
+        let mid = rows / 2;
+        let (lo, hi) = out.split_at_mut((mid * cols).min(out.len()));
+        parallel::join(
+            self.parallel,
+            || system.apply_rows(x, lo, 0..mid),
+            || system.apply_rows(x, hi, mid..rows),
+        );
+    }
+
+    /// `r = b − A x`.
+    fn residual(self, system: &MrfSystem, x: &[f64], b: &[f64], r: &mut [f64]) {
+        let (rows, cols) = (system.rows(), system.cols());
+        let mid = rows / 2;
+        let at = (mid * cols).min(r.len());
+        let (lo, hi) = r.split_at_mut(at);
+        let (b_lo, b_hi) = b.split_at(at.min(b.len()));
+        let band = |out: &mut [f64], b: &[f64], band| {
+            system.apply_rows(x, out, band);
+            for (ri, bi) in out.iter_mut().zip(b) {
+                *ri = bi - *ri;
+            }
+        };
+        parallel::join(
+            self.parallel,
+            || band(lo, b_lo, 0..mid),
+            || band(hi, b_hi, mid..rows),
+        );
+    }
+
+    /// `Σ a_i b_i`.
+    fn dot(self, a: &[f64], b: &[f64]) -> f64 {
+        let m = Self::mid(a.len().min(b.len()));
+        let (first, second) = parallel::join(
+            self.parallel,
+            || dot(&a[..m], &b[..m]),
+            || dot(&a[m..], &b[m..]),
+        );
+        first + second
+    }
+
+    /// `Σ a_i b_i` with `b` in f32.
+    fn dot_f32(self, a: &[f64], b: &[f32]) -> f64 {
+        let m = Self::mid(a.len().min(b.len()));
+        let (first, second) = parallel::join(
+            self.parallel,
+            || dot_f32(&a[..m], &b[..m]),
+            || dot_f32(&a[m..], &b[m..]),
+        );
+        first + second
+    }
+
+    /// `x += alpha p`.
+    fn axpy(self, x: &mut [f64], alpha: f64, p: &[f64]) {
+        let m = Self::mid(x.len().min(p.len()));
+        let (lo, hi) = x.split_at_mut(m);
+        let (p_lo, p_hi) = p.split_at(m);
+        let axpy = |x: &mut [f64], p: &[f64]| {
+            for (x, p) in x.iter_mut().zip(p) {
+                *x += alpha * p;
+            }
+        };
+        parallel::join(self.parallel, || axpy(lo, p_lo), || axpy(hi, p_hi));
+    }
+
+    /// `p = z + beta p`.
+    fn new_direction(self, p: &mut [f64], z: &[f32], beta: f64) {
+        let m = Self::mid(p.len().min(z.len()));
+        let (lo, hi) = p.split_at_mut(m);
+        let (z_lo, z_hi) = z.split_at(m);
+        let update = |p: &mut [f64], z: &[f32]| {
+            for (p, z) in p.iter_mut().zip(z) {
+                *p = f64::from(*z) + beta * *p;
+            }
+        };
+        parallel::join(self.parallel, || update(lo, z_lo), || update(hi, z_hi));
+    }
+
+    /// [`step_residual`] in halves; the sum of squares of both.
+    fn step_residual(self, r: &mut [f64], ap: &[f64], alpha: f64, rhs: &mut [f32]) -> f64 {
+        let m = Self::mid(r.len().min(ap.len()).min(rhs.len()));
+        let (r_lo, r_hi) = r.split_at_mut(m);
+        let (ap_lo, ap_hi) = ap.split_at(m);
+        let (b_lo, b_hi) = rhs.split_at_mut(m);
+        let (first, second) = parallel::join(
+            self.parallel,
+            || step_residual(r_lo, ap_lo, alpha, b_lo),
+            || step_residual(r_hi, ap_hi, alpha, b_hi),
+        );
+        first + second
     }
 }
 
@@ -2333,13 +2438,12 @@ fn correct_by_full_multigrid(
     b: &[f64],
     x: &mut [f64],
     r: &mut [f64],
+    halves: Halves,
 ) {
-    residual_into(system, x, b, r);
+    halves.residual(system, x, b, r);
     let mut e = vec![0.0; x.len()];
     mg.full_multigrid(r, &mut e);
-    for (x, e) in x.iter_mut().zip(&e) {
-        *x += e;
-    }
+    halves.axpy(x, 1.0, &e);
 }
 
 #[cfg(test)]
@@ -2654,30 +2758,45 @@ mod tests {
         let img = image(rows, cols);
         let system = MrfSystem::paper(rows, cols, &readings, Some(&img), &PaperParams::default())
             .unwrap_or_else(|e| panic!("{e}"));
-        let solve = |threads| {
+        // Cold, and warm from a start with a bump in it (the rolling DEM's way: corrected by
+        // full multigrid first).
+        let bumped: Vec<f64> = (0..rows * cols)
+            .map(|i| {
+                if (i / cols) % 40 < 6 && (i % cols) % 33 < 5 {
+                    51.0
+                } else {
+                    50.0
+                }
+            })
+            .collect();
+        let solve = |threads, initial: Option<&[f64]>| {
             let options = Options {
                 threads,
+                warm_full_multigrid: true,
                 ..Options::default()
             };
             let mut mg = Multigrid::with_options(&system, options);
-            solve_with(&mut mg, &system, None, 1e-9, 200).unwrap_or_else(|e| panic!("{e}"))
+            solve_with(&mut mg, &system, initial, 1e-9, 200).unwrap_or_else(|e| panic!("{e}"))
         };
-        let one = solve(1);
-        assert!(one.converged && one.iterations > 3, "{}", one.iterations);
         // In a pool of two the halves run side by side; outside one, one after the other.
         let pool = crate::parallel::Pool::new(2, "test", || {}).unwrap_or_else(|e| panic!("{e}"));
-        for (threads, in_pool) in [(2, true), (5, true), (2, false)] {
-            let many = if in_pool {
-                pool.run(|| solve(threads))
-            } else {
-                solve(threads)
-            };
-            assert_eq!(many.iterations, one.iterations, "{threads} threads");
-            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert!(
-                bits(&many.elevation_m) == bits(&one.elevation_m),
-                "{threads} threads, in a pool: {in_pool}"
-            );
+        for initial in [None, Some(bumped.as_slice())] {
+            let one = solve(1, initial);
+            assert!(one.converged && one.iterations > 3, "{}", one.iterations);
+            for (threads, in_pool) in [(2, true), (5, true), (2, false)] {
+                let many = if in_pool {
+                    pool.run(|| solve(threads, initial))
+                } else {
+                    solve(threads, initial)
+                };
+                assert_eq!(many.iterations, one.iterations, "{threads} threads");
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert!(
+                    bits(&many.elevation_m) == bits(&one.elevation_m),
+                    "{threads} threads, in a pool: {in_pool}, warm: {}",
+                    initial.is_some()
+                );
+            }
         }
     }
 

@@ -202,10 +202,36 @@ fn accumulate(
 /// of the image, floored at 1e-6 so that a mostly black image still gives finite `q` (0 for a
 /// black pixel). Non-finite pixels count as black.
 pub fn shading_coefficients(image: &[f32]) -> Vec<f64> {
+    shading_coefficients_split(image, false)
+}
+
+/// [`shading_coefficients`], the pixels in two halves side by side when `parallel` (inside a
+/// [`crate::parallel::Pool`]); the same values either way.
+fn shading_coefficients_split(image: &[f32], parallel: bool) -> Vec<f64> {
     let p = nth_finite(image, |finite| ((finite as f64) * 0.05) as usize)
         .map_or(0.0, f64::from)
         .max(1e-6);
-    crate::simd::widest(Shading { image, p })
+    let mut q = vec![0.0; image.len()];
+    let mid = image.len() / 2;
+    let ((first, second), (lo, hi)) = (image.split_at(mid), q.split_at_mut(mid));
+    crate::parallel::join(
+        parallel,
+        || {
+            crate::simd::widest(Shading {
+                image: first,
+                p,
+                out: lo,
+            })
+        },
+        || {
+            crate::simd::widest(Shading {
+                image: second,
+                p,
+                out: hi,
+            })
+        },
+    );
+    q
 }
 
 /// The value a full sort (`f32::total_cmp`) of the finite values of `values` would put at
@@ -241,24 +267,22 @@ fn nth_finite(values: &[f32], rank: impl FnOnce(usize) -> usize) -> Option<f32> 
     Some(*v)
 }
 
-/// [`shading_coefficients`] once `p` is known, vectorised.
+/// [`shading_coefficients`] of some pixels once `p` is known, vectorised.
 struct Shading<'a> {
     image: &'a [f32],
     p: f64,
+    out: &'a mut [f64],
 }
 
 impl crate::simd::Kernel for Shading<'_> {
-    type Output = Vec<f64>;
+    type Output = ();
     #[inline(always)]
-    fn run(self) -> Vec<f64> {
+    fn run(self) {
         let p = self.p;
-        self.image
-            .iter()
-            .map(|&x| {
-                let x = f64::from(finite_or_dark(x)).max(0.0);
-                2.0 / (1.0 + crate::simd::exp(-x / p)) - 1.0
-            })
-            .collect()
+        for (q, &x) in self.out.iter_mut().zip(self.image) {
+            let x = f64::from(finite_or_dark(x)).max(0.0);
+            *q = 2.0 / (1.0 + crate::simd::exp(-x / p)) - 1.0;
+        }
     }
 }
 
@@ -270,10 +294,11 @@ fn finite_or_dark(x: f32) -> f32 {
 
 /// The paper's edge weights from a registered image, vectorised: `w_ij = 2 λ_img max(min(q_i,
 /// q_j) e^(−c |x_i − x_j|), floor)` to the east and south neighbours (0 on the last column and
-/// row).
+/// row), for the rows `band`: `east` and `south` hold those rows only.
 struct ImageWeights<'a> {
     rows: usize,
     cols: usize,
+    band: std::ops::Range<usize>,
     image: &'a [f32],
     q: &'a [f64],
     scale: f64,
@@ -290,6 +315,7 @@ impl crate::simd::Kernel for ImageWeights<'_> {
         let ImageWeights {
             rows,
             cols,
+            band,
             image,
             q,
             scale,
@@ -302,10 +328,12 @@ impl crate::simd::Kernel for ImageWeights<'_> {
             let (xi, xj) = (f64::from(finite_or_dark(xi)), f64::from(finite_or_dark(xj)));
             scale * (qi.min(qj) * crate::simd::exp(-contrast * (xi - xj).abs())).max(floor)
         };
-        for r in 0..rows {
+        let first = band.start;
+        for r in band {
             let at = r * cols;
+            let local = (r - first) * cols;
             let (xr, qr) = (&image[at..at + cols], &q[at..at + cols]);
-            let er = &mut east[at..at + cols - 1];
+            let er = &mut east[local..local + cols - 1];
             for (c, e) in er.iter_mut().enumerate() {
                 *e = w(qr[c], qr[c + 1], xr[c], xr[c + 1]);
             }
@@ -314,7 +342,7 @@ impl crate::simd::Kernel for ImageWeights<'_> {
                     &image[at + cols..at + 2 * cols],
                     &q[at + cols..at + 2 * cols],
                 );
-                let sr = &mut south[at..at + cols];
+                let sr = &mut south[local..local + cols];
                 for (c, s) in sr.iter_mut().enumerate() {
                     *s = w(qr[c], qs[c], xr[c], xs[c]);
                 }
@@ -332,6 +360,19 @@ impl MrfSystem {
         readings: &[Reading],
         image: Option<&[f32]>,
         params: &PaperParams,
+    ) -> Result<MrfSystem, FusionError> {
+        Self::paper_split(rows, cols, readings, image, params, false)
+    }
+
+    /// [`MrfSystem::paper`], the image's coefficients and edge weights in two halves side by
+    /// side when `parallel` (inside a [`crate::parallel::Pool`]); the same system either way.
+    fn paper_split(
+        rows: usize,
+        cols: usize,
+        readings: &[Reading],
+        image: Option<&[f32]>,
+        params: &PaperParams,
+        parallel: bool,
     ) -> Result<MrfSystem, FusionError> {
         params.check()?;
         let (count, sum) = accumulate(rows, cols, readings)?;
@@ -373,18 +414,31 @@ impl MrfSystem {
                 }
             }
             Some(img) if n > 0 => {
-                let q = shading_coefficients(img);
-                crate::simd::widest(ImageWeights {
+                let q = shading_coefficients_split(img, parallel);
+                let mid = rows / 2;
+                let (east_lo, east_hi) = weight_east.split_at_mut(mid * cols);
+                let (south_lo, south_hi) = weight_south.split_at_mut(mid * cols);
+                let band = |band, east, south| ImageWeights {
                     rows,
                     cols,
+                    band,
                     image: img,
                     q: &q,
                     scale,
                     contrast: params.contrast,
                     floor: params.weight_floor,
-                    east: &mut weight_east,
-                    south: &mut weight_south,
-                });
+                    east,
+                    south,
+                };
+                let (first, second) = (
+                    band(0..mid, east_lo, south_lo),
+                    band(mid..rows, east_hi, south_hi),
+                );
+                crate::parallel::join(
+                    parallel,
+                    || crate::simd::widest(first),
+                    || crate::simd::widest(second),
+                );
             }
             Some(_) => {}
         }
@@ -406,6 +460,9 @@ impl MrfSystem {
     /// `w_p (y_i − prior_i)²` added on every cell that has a value. A cell's data weight is
     /// then `k · count + w_p` and its target the weighted mean of the two. Edge weights are
     /// exactly those of [`MrfSystem::paper`] for `image`. At least one cell must carry data.
+    /// With `threads` > 1, inside a [`crate::parallel::Pool`], the image's edge weights are
+    /// built in two halves side by side: the same system either way.
+    #[allow(clippy::too_many_arguments)]
     pub fn paper_with_prior(
         rows: usize,
         cols: usize,
@@ -414,6 +471,7 @@ impl MrfSystem {
         image: Option<&[f32]>,
         params: &PaperParams,
         prior: Option<(&[f64], f64)>,
+        threads: usize,
     ) -> Result<MrfSystem, FusionError> {
         let n = rows.saturating_mul(cols);
         let per_cell = "must hold one value per cell";
@@ -445,7 +503,7 @@ impl MrfSystem {
             col: 0,
             elevation_m: 0.0,
         }];
-        let mut system = Self::paper(rows, cols, &placeholder, image, params)?;
+        let mut system = Self::paper_split(rows, cols, &placeholder, image, params, threads > 1)?;
         let mut any = false;
         for i in 0..n {
             let (c, m) = (reading_count[i], reading_mean_m[i]);
@@ -543,15 +601,22 @@ impl MrfSystem {
 
     /// `out = A x` (both `rows * cols` long).
     pub(crate) fn apply(&self, x: &[f64], out: &mut [f64]) {
+        self.apply_rows(x, out, 0..self.rows);
+    }
+
+    /// Rows `rows` of `A x` into `out` (those rows only, `rows.len() * cols` long).
+    pub(crate) fn apply_rows(&self, x: &[f64], out: &mut [f64], band: std::ops::Range<usize>) {
         let (rows, cols) = (self.rows, self.cols);
         if cols == 0 {
             return;
         }
+        let first = band.start;
         // Row by row, each cell gathering its own couplings (no scatter into the neighbours,
         // so that every loop vectorises).
-        for r in 0..rows {
+        for r in band {
             let row = r * cols..(r + 1) * cols;
-            let (o, xr) = (&mut out[row.clone()], &x[row.clone()]);
+            let local = (r - first) * cols..(r - first + 1) * cols;
+            let (o, xr) = (&mut out[local], &x[row.clone()]);
             let (k, east) = (
                 &self.data_weight[row.clone()],
                 &self.weight_east[row.clone()],
@@ -835,5 +900,29 @@ mod tests {
                 );
             }
         }
+        // Built on two threads in a pool (odd rows and pixels: halves of unequal size), and
+        // with the per-cell data: the same system.
+        let counts: Vec<f64> = (0..rows * cols)
+            .map(|i| f64::from(u8::from(i % 7 == 0)))
+            .collect();
+        let means: Vec<f64> = (0..rows * cols).map(|i| i as f64 * 0.01).collect();
+        let build = |threads| {
+            MrfSystem::paper_with_prior(
+                rows,
+                cols,
+                &counts,
+                &means,
+                Some(&img),
+                &params,
+                None,
+                threads,
+            )
+            .unwrap()
+        };
+        let pool = crate::parallel::Pool::new(2, "test", || {}).unwrap();
+        let one = build(1);
+        assert_eq!(pool.run(|| build(2)), one);
+        assert_eq!(one.weight_east(), system.weight_east());
+        assert_eq!(one.weight_south(), system.weight_south());
     }
 }
