@@ -665,12 +665,8 @@ impl RollingDem {
             prior_m: Vec::with_capacity(n),
         };
         let c = &self.cells;
-        // Each window row is one storage row from the column offset on, wrapped: two runs.
-        let (r0, c0) = self.storage_offsets();
-        let (rows, cols) = (self.config.rows, self.config.cols);
-        for row in 0..geometry.rows {
-            let base = (r0 + row) % rows * cols;
-            for run in [base + c0..base + cols, base..base + c0] {
+        for run in self.window_runs() {
+            {
                 let count = part(&c.count, &run);
                 out.count.extend_from_slice(count);
                 out.mean_m.extend(
@@ -692,66 +688,87 @@ impl RollingDem {
         Ok(out)
     }
 
+    /// The storage index ranges that hold the window's cells in window order: each window row
+    /// is one storage row from the column offset on, wrapped, so two runs a row.
+    fn window_runs(&self) -> impl Iterator<Item = std::ops::Range<usize>> {
+        let (r0, c0) = self.storage_offsets();
+        let (rows, cols) = (self.config.rows, self.config.cols);
+        (0..rows).flat_map(move |row| {
+            let base = (r0 + row) % rows * cols;
+            [base + c0..base + cols, base..base + c0]
+        })
+    }
+
     /// A copy of what a fusion of the window needs. [`RollingError::NoReadings`] before the
     /// first LIDAR reading in the window.
     pub fn fusion_inputs(&self) -> Result<FusionInputs, RollingError> {
-        let w = self.export()?;
-        if !w.count.iter().any(|&c| c > 0) {
+        let geometry = self.geometry()?;
+        let n = geometry.len();
+        let c = &self.cells;
+        let with_prior = self.prior.is_some();
+        // One pass over the storage in window order, the values as `export` gives them (f32)
+        // in the forms the solve takes.
+        let mut count = Vec::with_capacity(n);
+        let mut mean_m = Vec::with_capacity(n);
+        let mut sigma_m = Vec::with_capacity(n);
+        let mut image = Vec::with_capacity(n);
+        let mut image_valid = Vec::with_capacity(n);
+        let mut previous_m = Vec::with_capacity(n);
+        let mut prior_m = Vec::with_capacity(if with_prior { n } else { 0 });
+        let mut has_prior = Vec::with_capacity(n);
+        for run in self.window_runs() {
+            let k = part(&c.count, &run);
+            count.extend_from_slice(k);
+            mean_m.extend(
+                part(&c.mean_m, &run)
+                    .iter()
+                    .zip(k)
+                    .map(|(&m, &k)| if k > 0 { f64::from(m as f32) } else { 0.0 }),
+            );
+            sigma_m.extend(run.clone().map(|i| c.sigma(i)));
+            image.extend_from_slice(part(&c.image, &run));
+            image_valid.extend_from_slice(part(&c.image_valid, &run));
+            previous_m.extend(part(&c.fused_m, &run).iter().map(|&v| f64::from(v as f32)));
+            let prior = part(&c.prior_m, &run);
+            has_prior.extend(prior.iter().map(|&v| (v as f32).is_finite()));
+            if with_prior {
+                prior_m.extend(prior.iter().map(|&v| f64::from(v as f32)));
+            }
+        }
+        if !count.iter().any(|&c| c > 0) {
             return Err(RollingError::NoReadings);
         }
-        let mut valid: Vec<f32> = w
-            .image
-            .iter()
-            .zip(&w.image_valid)
-            .filter(|(_, ok)| **ok)
-            .map(|(v, _)| *v)
-            .collect();
-        let image = if valid.is_empty() {
-            None
-        } else {
-            let mid = valid.len() / 2;
-            valid.select_nth_unstable_by(mid, f32::total_cmp);
-            let neutral = valid.get(mid).copied().unwrap_or(0.5);
-            Some(
-                w.image
-                    .iter()
-                    .zip(&w.image_valid)
-                    .map(|(&v, &ok)| if ok { v } else { neutral })
-                    .collect(),
-            )
-        };
-        let prior = self.prior.as_ref().map(|_| {
-            (
-                w.prior_m.iter().map(|&v| f64::from(v)).collect(),
-                self.config.prior_weight,
-            )
-        });
+        // Cells without an image value take the median of those with one.
+        let valid_at = |i: usize, _: f32| image_valid.get(i).copied().unwrap_or(false);
+        let image = crate::terrain::fusion::nth_in_total_order(&image, valid_at, |valid| valid / 2)
+            .map(|neutral| {
+                for (v, &ok) in image.iter_mut().zip(&image_valid) {
+                    if !ok {
+                        *v = neutral;
+                    }
+                }
+                image
+            });
         let near_reading = dilate(
-            w.geometry.rows,
-            w.geometry.cols,
-            &w.count.iter().map(|&c| c > 0).collect::<Vec<_>>(),
+            geometry.rows,
+            geometry.cols,
+            &count.iter().map(|&c| c > 0).collect::<Vec<_>>(),
             self.config.lidar_reach_cells,
         );
-        let seen = (0..w.count.len())
-            .map(|i| {
-                near_reading.get(i).copied().unwrap_or(false)
-                    || w.image_valid.get(i).copied().unwrap_or(false)
-                    || w.prior_m.get(i).is_some_and(|v| v.is_finite())
-            })
+        let seen = near_reading
+            .iter()
+            .zip(&image_valid)
+            .zip(&has_prior)
+            .map(|((&near, &valid), &prior)| near || valid || prior)
             .collect();
         Ok(FusionInputs {
-            geometry: w.geometry,
-            mean_m: w
-                .mean_m
-                .iter()
-                .zip(&w.count)
-                .map(|(&m, &c)| if c > 0 { f64::from(m) } else { 0.0 })
-                .collect(),
-            count: w.count,
-            sigma_m: w.sigma_m,
+            geometry,
+            mean_m,
+            count,
+            sigma_m,
             image,
-            prior,
-            previous_m: w.fused_m.iter().map(|&v| f64::from(v)).collect(),
+            prior: with_prior.then_some((prior_m, self.config.prior_weight)),
+            previous_m,
             seen,
             params: self.config.params,
             tolerance: self.config.tolerance,
@@ -1888,5 +1905,68 @@ mod tests {
         assert!(bad(&|c| c.params.lidar_weight = -1.0));
         assert!(bad(&|c| c.max_iterations = 0));
         assert!(bad(&|c| c.min_cell_size_m = 1e-9));
+    }
+
+    #[test]
+    fn the_fusion_inputs_are_the_exported_window_in_solver_form() {
+        let mut d = dem(config(40, 1.0));
+        let points = sample(&d, 3, |e, n| 0.1 * e - 0.05 * n);
+        d.add_points(5, &points);
+        d.fuse().unwrap_or_else(|e| panic!("{e}"));
+        // Shifted, so that the window wraps in storage.
+        d.follow(7.0, -5.0, None).unwrap_or_else(|e| panic!("{e}"));
+        let cells = d.cells.image.len();
+        for i in 0..cells {
+            d.cells.image[i] = ((i * 7919) % 1000) as f32 / 1000.0;
+            d.cells.image_valid[i] = i % 13 != 0;
+            if i % 17 == 0 {
+                d.cells.prior_m[i] = 2.0;
+            }
+        }
+        let w = d.export().unwrap_or_else(|e| panic!("{e}"));
+        let inputs = d.fusion_inputs().unwrap_or_else(|e| panic!("{e}"));
+        let mut valid: Vec<f32> = w
+            .image
+            .iter()
+            .zip(&w.image_valid)
+            .filter(|(_, ok)| **ok)
+            .map(|(v, _)| *v)
+            .collect();
+        let mid = valid.len() / 2;
+        let (_, neutral, _) = valid.select_nth_unstable_by(mid, f32::total_cmp);
+        let neutral = *neutral;
+        let image: Vec<f32> = w
+            .image
+            .iter()
+            .zip(&w.image_valid)
+            .map(|(&v, &ok)| if ok { v } else { neutral })
+            .collect();
+        assert_eq!(inputs.image.as_deref(), Some(image.as_slice()));
+        assert_eq!(inputs.count, w.count);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&inputs.sigma_m), bits(&w.sigma_m));
+        let mean: Vec<f64> = w
+            .mean_m
+            .iter()
+            .zip(&w.count)
+            .map(|(&m, &c)| if c > 0 { f64::from(m) } else { 0.0 })
+            .collect();
+        assert_eq!(inputs.mean_m, mean);
+        let previous: Vec<u64> = w.fused_m.iter().map(|&v| f64::from(v).to_bits()).collect();
+        let got: Vec<u64> = inputs.previous_m.iter().map(|v| v.to_bits()).collect();
+        assert_eq!(got, previous);
+        assert!(inputs.previous_m.iter().any(|v| v.is_finite()));
+        let near = dilate(
+            40,
+            40,
+            &w.count.iter().map(|&c| c > 0).collect::<Vec<_>>(),
+            d.config.lidar_reach_cells,
+        );
+        let seen: Vec<bool> = (0..w.count.len())
+            .map(|i| near[i] || w.image_valid[i] || w.prior_m[i].is_finite())
+            .collect();
+        assert_eq!(inputs.seen, seen);
+        assert!(inputs.seen.iter().any(|s| !s) || d.config.lidar_reach_cells > 0);
+        assert!(inputs.prior.is_none());
     }
 }

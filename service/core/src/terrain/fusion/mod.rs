@@ -235,18 +235,36 @@ fn shading_coefficients_split(image: &[f32], parallel: bool) -> Vec<f64> {
 }
 
 /// The value a full sort (`f32::total_cmp`) of the finite values of `values` would put at
-/// `rank(number of finite values)`, or `None` when there are not that many. A radix selection: a histogram of the top 16
-/// bits of each value's order-preserving key finds the bucket that holds the rank, and only
-/// that bucket's values are then selected among (the quantile of a 512² image in about a
-/// tenth of the time of copying and selecting it all).
+/// `rank(number of finite values)`, or `None` when there are not that many.
 fn nth_finite(values: &[f32], rank: impl FnOnce(usize) -> usize) -> Option<f32> {
-    // Keys that order as the floats do: negative floats' bits inverted, positive ones' sign set.
+    nth_in_total_order(values, |_, v| v.is_finite(), rank)
+}
+
+/// The value a full sort (`f32::total_cmp`) of the values `keep(index, value)` picks would
+/// put at `rank(number picked)`, bit for bit, or `None` when there are not that many. A radix
+/// selection: a histogram of the top 16 bits of each value's order-preserving key finds the
+/// bucket that holds the rank, and only that bucket's values are then selected among (the
+/// quantile of a 512² image in about a tenth of the time of copying and selecting it all).
+pub(crate) fn nth_in_total_order(
+    values: &[f32],
+    keep: impl Fn(usize, f32) -> bool,
+    rank: impl FnOnce(usize) -> usize,
+) -> Option<f32> {
+    // Keys that order as `total_cmp` does: negative floats' bits inverted, positive ones' sign
+    // set.
     let key = |v: f32| {
         let b = v.to_bits();
         if b >> 31 == 1 { !b } else { b | 1 << 31 }
     };
+    let picked = || {
+        values
+            .iter()
+            .enumerate()
+            .filter(|&(i, &v)| keep(i, v))
+            .map(|(_, &v)| v)
+    };
     let mut histogram = vec![0usize; 1 << 16];
-    for &v in values.iter().filter(|v| v.is_finite()) {
+    for v in picked() {
         if let Some(h) = histogram.get_mut((key(v) >> 16) as usize) {
             *h += 1;
         }
@@ -258,10 +276,8 @@ fn nth_finite(values: &[f32], rank: impl FnOnce(usize) -> usize) -> Option<f32> 
         below > rank
     })?;
     let first = below - histogram.get(bucket).copied().unwrap_or(0);
-    let mut inside: Vec<f32> = values
-        .iter()
-        .copied()
-        .filter(|v| v.is_finite() && (key(*v) >> 16) as usize == bucket)
+    let mut inside: Vec<f32> = picked()
+        .filter(|v| (key(*v) >> 16) as usize == bucket)
         .collect();
     let (_, v, _) = inside.select_nth_unstable_by(rank - first, f32::total_cmp);
     Some(*v)
@@ -867,6 +883,27 @@ mod tests {
         }
         assert_eq!(nth_finite(&values, |_| sorted.len()), None);
         assert_eq!(nth_finite(&[f32::NAN], |_| 0), None);
+        // Every third value, the non-finite ones included: as `select_nth_unstable_by`.
+        let keep = |i: usize, _: f32| i % 3 != 1;
+        let mut picked: Vec<f32> = (0..values.len())
+            .filter(|&i| keep(i, values[i]))
+            .map(|i| values[i])
+            .collect();
+        assert!(picked.iter().any(|v| v.is_nan()));
+        let n = picked.len();
+        for rank in (0..n).step_by(41).chain([n / 2, n - 1]) {
+            let (_, want, _) = picked.select_nth_unstable_by(rank, f32::total_cmp);
+            let want = want.to_bits();
+            assert_eq!(
+                nth_in_total_order(&values, keep, |count| {
+                    assert_eq!(count, n);
+                    rank
+                })
+                .map(f32::to_bits),
+                Some(want),
+                "rank {rank}"
+            );
+        }
     }
 
     #[test]
