@@ -2369,50 +2369,46 @@ impl Halves {
 
     /// `Σ a_i b_i`.
     fn dot(self, a: &[f64], b: &[f64]) -> f64 {
-        let m = Self::mid(a.len().min(b.len()));
-        let (first, second) = parallel::join(
-            self.parallel,
-            || dot(&a[..m], &b[..m]),
-            || dot(&a[m..], &b[m..]),
-        );
-        first + second
+        self.sum(a, b, dot)
     }
 
     /// `Σ a_i b_i` with `b` in f32.
     fn dot_f32(self, a: &[f64], b: &[f32]) -> f64 {
+        self.sum(a, b, dot_f32)
+    }
+
+    /// `part(a's half, b's half)` of both halves, summed.
+    fn sum<T: Sync>(self, a: &[f64], b: &[T], part: fn(&[f64], &[T]) -> f64) -> f64 {
         let m = Self::mid(a.len().min(b.len()));
         let (first, second) = parallel::join(
             self.parallel,
-            || dot_f32(&a[..m], &b[..m]),
-            || dot_f32(&a[m..], &b[m..]),
+            || part(&a[..m], &b[..m]),
+            || part(&a[m..], &b[m..]),
         );
         first + second
     }
 
     /// `x += alpha p`.
     fn axpy(self, x: &mut [f64], alpha: f64, p: &[f64]) {
-        let m = Self::mid(x.len().min(p.len()));
-        let (lo, hi) = x.split_at_mut(m);
-        let (p_lo, p_hi) = p.split_at(m);
-        let axpy = |x: &mut [f64], p: &[f64]| {
-            for (x, p) in x.iter_mut().zip(p) {
-                *x += alpha * p;
-            }
-        };
-        parallel::join(self.parallel, || axpy(lo, p_lo), || axpy(hi, p_hi));
+        self.each(x, p, |x, p| *x += alpha * p);
     }
 
     /// `p = z + beta p`.
     fn new_direction(self, p: &mut [f64], z: &[f32], beta: f64) {
-        let m = Self::mid(p.len().min(z.len()));
-        let (lo, hi) = p.split_at_mut(m);
-        let (z_lo, z_hi) = z.split_at(m);
-        let update = |p: &mut [f64], z: &[f32]| {
-            for (p, z) in p.iter_mut().zip(z) {
-                *p = f64::from(*z) + beta * *p;
+        self.each(p, z, |p, z| *p = f64::from(*z) + beta * *p);
+    }
+
+    /// `update(out_i, v_i)` for every cell, in halves.
+    fn each<T: Sync>(self, out: &mut [f64], v: &[T], update: impl Fn(&mut f64, &T) + Sync) {
+        let m = Self::mid(out.len().min(v.len()));
+        let (lo, hi) = out.split_at_mut(m);
+        let (v_lo, v_hi) = v.split_at(m);
+        let half = |out: &mut [f64], v: &[T]| {
+            for (o, v) in out.iter_mut().zip(v) {
+                update(o, v);
             }
         };
-        parallel::join(self.parallel, || update(lo, z_lo), || update(hi, z_hi));
+        parallel::join(self.parallel, || half(lo, v_lo), || half(hi, v_hi));
     }
 
     /// [`step_residual`] in halves; the sum of squares of both.
