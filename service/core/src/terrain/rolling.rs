@@ -666,24 +666,22 @@ impl RollingDem {
         };
         let c = &self.cells;
         for run in self.window_runs() {
-            {
-                let count = part(&c.count, &run);
-                out.count.extend_from_slice(count);
-                out.mean_m.extend(
-                    part(&c.mean_m, &run)
-                        .iter()
-                        .zip(count)
-                        .map(|(&m, &k)| if k > 0 { m as f32 } else { f32::NAN }),
-                );
-                out.sigma_m.extend(run.clone().map(|i| c.sigma(i)));
-                out.image.extend_from_slice(part(&c.image, &run));
-                out.image_valid
-                    .extend_from_slice(part(&c.image_valid, &run));
-                out.fused_m
-                    .extend(part(&c.fused_m, &run).iter().map(|&v| v as f32));
-                out.prior_m
-                    .extend(part(&c.prior_m, &run).iter().map(|&v| v as f32));
-            }
+            let count = part(&c.count, &run);
+            out.count.extend_from_slice(count);
+            out.mean_m.extend(
+                part(&c.mean_m, &run)
+                    .iter()
+                    .zip(count)
+                    .map(|(&m, &k)| if k > 0 { m as f32 } else { f32::NAN }),
+            );
+            out.sigma_m.extend(run.clone().map(|i| c.sigma(i)));
+            out.image.extend_from_slice(part(&c.image, &run));
+            out.image_valid
+                .extend_from_slice(part(&c.image_valid, &run));
+            out.fused_m
+                .extend(part(&c.fused_m, &run).iter().map(|&v| v as f32));
+            out.prior_m
+                .extend(part(&c.prior_m, &run).iter().map(|&v| v as f32));
         }
         Ok(out)
     }
