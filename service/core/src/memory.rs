@@ -77,6 +77,28 @@ pub fn prefault_heap(bytes: usize) {
     drop(std::hint::black_box(held));
 }
 
+/// Asks the CPU to bring the cache line holding `slice[index]` in ahead of its use (x86-64's
+/// `prefetcht0`; nothing elsewhere, or when `index` is out of bounds). A hint only: it never
+/// faults, changes no value, and a wrong guess costs one line of memory bandwidth. For loops
+/// whose next address is known before the current step's work is done (the egress search's
+/// next state), so that its cache miss overlaps that work.
+#[inline(always)]
+pub fn prefetch<T>(slice: &[T], index: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(item) = slice.get(index) {
+        #[allow(unsafe_code)]
+        // SAFETY: `_mm_prefetch` needs SSE, which every x86-64 CPU has (the target's baseline);
+        // it is unsafe only as a `target_feature` function. It reads no value and cannot fault.
+        unsafe {
+            core::arch::x86_64::_mm_prefetch::<{ core::arch::x86_64::_MM_HINT_T0 }>(
+                (item as *const T).cast(),
+            );
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (slice, index);
+}
+
 #[cfg(test)]
 mod tests {
     #[test]

@@ -21,6 +21,19 @@ const UNITS_PER_CELL: f64 = 4096.0;
 /// traversability costs 16 DEM loads, so it is evaluated where the search needs it rather
 /// than cached (a cache of 67 million states on 2048² would cost more to fill than the
 /// search reads).
+/// The lower bound on the cost left that orders the search (tests compare the three).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Bound {
+    /// [`Goal::lattice_lower_bound_m`]: the distance to the goal along lattice directions.
+    Lattice,
+    /// [`Goal::lower_bound_m`]: the straight-line distance.
+    #[cfg(test)]
+    Straight,
+    /// None: Dijkstra's search.
+    #[cfg(test)]
+    Zero,
+}
+
 #[derive(Debug)]
 pub struct Planner<'a> {
     z: &'a [f32],
@@ -32,6 +45,7 @@ pub struct Planner<'a> {
     table: StateTable,
     heap: RadixHeap<(u32, u32)>,
     heuristic_weight: f64,
+    bound: Bound,
 }
 
 #[inline]
@@ -66,6 +80,7 @@ impl<'a> Planner<'a> {
             table: StateTable::default(),
             heap: RadixHeap::default(),
             heuristic_weight: 1.0,
+            bound: Bound::Lattice,
         })
     }
 
@@ -84,6 +99,24 @@ impl<'a> Planner<'a> {
 
     pub fn heuristic_weight(&self) -> f64 {
         self.heuristic_weight
+    }
+
+    /// Orders the search by another lower bound (tests: every bound gives the same cost).
+    #[cfg(test)]
+    pub(super) fn set_bound(&mut self, bound: Bound) {
+        self.bound = bound;
+    }
+
+    /// The bound in use on the travel left from cell (row, col), m.
+    #[inline]
+    fn bound_m(&self, goal: &Goal, row: usize, col: usize) -> f64 {
+        match self.bound {
+            Bound::Lattice => goal.lattice_lower_bound_m(row, col),
+            #[cfg(test)]
+            Bound::Straight => goal.lower_bound_m(row, col),
+            #[cfg(test)]
+            Bound::Zero => 0.0,
+        }
     }
 
     pub fn geometry(&self) -> &GridGeometry {
@@ -151,16 +184,14 @@ impl<'a> Planner<'a> {
         self.heap.clear();
         let units_per_m = UNITS_PER_CELL / self.geometry.cell_size_m;
         let h_per_m = units_per_m * self.heuristic_weight;
-        let h_units = |row: usize, col: usize| (goal.lower_bound_m(row, col) * h_per_m) as u64;
+        let h_units = (self.bound_m(&goal, start.0, start.1) * h_per_m) as u64;
         let mut standing = Tally::default();
         for heading in 0..HEADINGS {
             match self.state_pose(start.0, start.1, heading) {
                 Ok(_) => {
                     self.table.set(start.0, start.1, heading, 0, SOURCE);
-                    self.heap.push(
-                        h_units(start.0, start.1),
-                        (0, pack(start.0, start.1, heading)),
-                    );
+                    self.heap
+                        .push(h_units, (0, pack(start.0, start.1, heading)));
                 }
                 Err(b) => standing.add(b),
             }
@@ -199,6 +230,7 @@ impl<'a> Planner<'a> {
             if goal.contains(row, col) {
                 return Ok(self.found(&goal, (row, col, heading), g, expanded));
             }
+            self.prefetch_next();
             self.expand(
                 row,
                 col,
@@ -218,6 +250,36 @@ impl<'a> Planner<'a> {
                 blocked.describe()
             ),
         ))
+    }
+
+    /// Starts the cache misses of the state the heap gives next (when it is known cheaply):
+    /// its own word, its moves' destinations and its pose's DEM lines, so that they overlap
+    /// the current state's expansion rather than follow it.
+    #[inline]
+    fn prefetch_next(&self) {
+        let Some(&(_, s)) = self.heap.peek_cheap() else {
+            return;
+        };
+        let (row, col, heading) = unpack(s);
+        let (rows, cols) = (self.geometry.rows, self.geometry.cols);
+        self.table.prefetch(row, col, heading);
+        if let Some(moves) = self.stencils.moves.get(heading) {
+            for ms in moves {
+                if ms.reach.fits(row, col, rows, cols) {
+                    let (dr, dc) = ms.mv.d_row_col();
+                    self.table.prefetch(
+                        (row as isize + dr) as usize,
+                        (col as isize + dc) as usize,
+                        ms.mv.to,
+                    );
+                }
+            }
+        }
+        if let Some((here, reach)) = self.stencils.state.get(heading)
+            && reach.fits(row, col, rows, cols)
+        {
+            here.prefetch(self.z, row * cols + col);
+        }
     }
 
     /// Relaxes the moves out of a closed state.
@@ -297,7 +359,7 @@ impl<'a> Planner<'a> {
             let g_new = g.saturating_add(units).max(least);
             if g_new < g1 {
                 self.table.set(r1, c1, ms.mv.to, g_new, ms.mv.id() as u8);
-                let f = u64::from(g_new) + (goal.lower_bound_m(r1, c1) * h_per_m) as u64;
+                let f = u64::from(g_new) + (self.bound_m(goal, r1, c1) * h_per_m) as u64;
                 self.heap.push(f, (g_new, pack(r1, c1, ms.mv.to)));
             }
         }

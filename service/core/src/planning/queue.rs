@@ -63,6 +63,13 @@ impl<T> RadixHeap<T> {
         }
     }
 
+    /// The item [`RadixHeap::pop`] returns next if nothing is pushed before it, when that is
+    /// known without sorting a bucket (the last popped key has more items); else None.
+    #[inline]
+    pub fn peek_cheap(&self) -> Option<&T> {
+        self.buckets.first().and_then(|b| b.last()).map(|(_, t)| t)
+    }
+
     /// Removes an item of the smallest key.
     #[inline]
     pub fn pop(&mut self) -> Option<(u64, T)> {
@@ -99,6 +106,7 @@ mod tests {
         let mut heap = RadixHeap::default();
         let mut reference = std::collections::BinaryHeap::new();
         let mut floor = 0u64;
+        let mut peeks = 0;
         for round in 0..20_000u32 {
             if rng.random_bool(0.55) || reference.is_empty() {
                 let bits = rng.random_range(0..40);
@@ -106,12 +114,16 @@ mod tests {
                 heap.push(key, round);
                 reference.push(std::cmp::Reverse(key));
             } else {
-                let (k, _) = heap.pop().unwrap_or_else(|| panic!("empty"));
+                let peeked = heap.peek_cheap().copied();
+                let (k, item) = heap.pop().unwrap_or_else(|| panic!("empty"));
+                assert!(peeked.is_none_or(|p| p == item), "peek promised the next pop");
+                peeks += usize::from(peeked.is_some());
                 assert_eq!(Some(std::cmp::Reverse(k)), reference.pop());
                 floor = k;
             }
             assert_eq!(heap.len(), reference.len());
         }
+        assert!(peeks > 100, "{peeks}");
         heap.clear();
         assert!(heap.is_empty() && heap.pop().is_none());
         heap.push(5, 0);

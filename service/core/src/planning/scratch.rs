@@ -97,6 +97,18 @@ impl StateTable {
         }
     }
 
+    /// Brings a state's word toward the cache ahead of its [`StateTable::get`] (a hint: see
+    /// [`crate::memory::prefetch`]); nothing for a state whose page is not allocated.
+    #[inline]
+    pub fn prefetch(&self, row: usize, col: usize, heading: usize) {
+        let (page, within) = self.locate(row, col, heading);
+        if let Some(&p) = self.page_of.get(page)
+            && let Some(pg) = self.pages.get(p as usize)
+        {
+            crate::memory::prefetch(&pg.states, within);
+        }
+    }
+
     /// Sets a state's cost so far and predecessor byte, allocating its page if needed.
     #[inline]
     pub fn set(&mut self, row: usize, col: usize, heading: usize, g: u32, link: u8) {

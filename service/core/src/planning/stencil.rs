@@ -113,6 +113,16 @@ impl PoseStencil {
         (stencil, reach)
     }
 
+    /// Brings the DEM lines this pose reads from cell `base` toward the cache (a hint: see
+    /// [`crate::memory::prefetch`]): each wheel's first tap and the one a row below it.
+    #[inline]
+    pub fn prefetch(&self, z: &[f32], base: usize) {
+        for taps in &self.taps {
+            crate::memory::prefetch(z, base.wrapping_add_signed(taps[0].0));
+            crate::memory::prefetch(z, base.wrapping_add_signed(taps[2].0));
+        }
+    }
+
     /// The pose at the state whose cell has flat index `base`, or why it is blocked. The
     /// caller has checked with the stencil's [`Reach`] that every tap lies on the grid.
     #[inline]

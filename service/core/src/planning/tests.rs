@@ -420,3 +420,34 @@ fn a_weighted_search_decides_the_same_and_stays_within_its_bound() {
         }
     }
 }
+
+#[test]
+fn every_lower_bound_gives_the_cheapest_path_and_the_lattice_one_searches_least() {
+    use super::egress::Bound;
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let rover = RoverModel::default();
+    let mut fewer = 0;
+    for case in 0..20 {
+        let g = grid(48, 48, 0.5);
+        let z = random_dem(&mut rng, &g);
+        let mut planner = Planner::new(&z, &g, &rover).unwrap_or_else(|e| panic!("{e}"));
+        let mut run = |bound| {
+            planner.set_bound(bound);
+            planner
+                .plan((24, 24), &request(9.0))
+                .unwrap_or_else(|e| panic!("{e}"))
+        };
+        let (dijkstra, straight, lattice) =
+            (run(Bound::Zero), run(Bound::Straight), run(Bound::Lattice));
+        assert_eq!(straight.feasible, dijkstra.feasible, "case {case}");
+        assert_eq!(lattice.feasible, dijkstra.feasible, "case {case}");
+        if dijkstra.feasible {
+            // Costs are sums of whole units, so the cheapest is the same to the last one.
+            assert_eq!(straight.cost, dijkstra.cost, "case {case}");
+            assert_eq!(lattice.cost, dijkstra.cost, "case {case}");
+            assert!(lattice.expanded_states <= straight.expanded_states);
+            fewer += usize::from(lattice.expanded_states < straight.expanded_states);
+        }
+    }
+    assert!(fewer > 5, "{fewer}");
+}
