@@ -48,6 +48,14 @@ pub struct Planner<'a> {
     bound: Bound,
 }
 
+/// `x.ceil() as u32` (saturating, NaN to 0) without a call: the x86-64 baseline has no
+/// rounding instruction, so `ceil` is the C library's, twice in each move the search checks.
+#[inline]
+fn ceil_units(x: f64) -> u32 {
+    let t = x as u32;
+    t.saturating_add(u32::from(f64::from(t) < x))
+}
+
 #[inline]
 fn pack(row: usize, col: usize, heading: usize) -> u32 {
     ((row << 17) | (col << 4) | heading) as u32
@@ -315,10 +323,10 @@ impl<'a> Planner<'a> {
         let Some((here, _)) = self.stencils.state.get(heading) else {
             return;
         };
-        let Ok(start_pose) = here.pose(&self.limits, self.z, base) else {
-            return;
-        };
-        let start_factor = self.limits.cost_factor(&start_pose);
+        // The state's own pose, evaluated when the first move needs it (in a search where
+        // many paths cost nearly the same, often none does: every destination is closed or
+        // already reached more cheaply).
+        let mut start: Option<(Pose, f64)> = None;
         for (ms, d) in moves.iter().zip(dest) {
             let Some((r1, c1, (g1, link1))) = d else {
                 continue;
@@ -326,12 +334,19 @@ impl<'a> Planner<'a> {
             if link1 & CLOSED != 0 {
                 continue;
             }
-            let least_units = (ms.mv.length_m * units_per_m).ceil() as u32;
+            let least_units = ceil_units(ms.mv.length_m * units_per_m);
             let Some(least) = g.checked_add(least_units).filter(|&l| l < g1) else {
                 continue;
             };
-            let mut prev = start_pose;
-            let mut prev_factor = start_factor;
+            let (mut prev, mut prev_factor) = match start {
+                Some(s) => s,
+                None => match here.pose(&self.limits, self.z, base) {
+                    Ok(pose) => *start.insert((pose, self.limits.cost_factor(&pose))),
+                    // The rover cannot stand here, so no move leaves (not reached: a state is
+                    // queued only once its pose has passed, as a start or a move's last pose).
+                    Err(_) => return,
+                },
+            };
             let mut cost_m = 0.0;
             let mut ok = true;
             for stencil in &ms.poses {
@@ -355,7 +370,7 @@ impl<'a> Planner<'a> {
             if !ok {
                 continue;
             }
-            let units = ((cost_m * units_per_m).ceil() as u32).max(least_units);
+            let units = ceil_units(cost_m * units_per_m).max(least_units);
             let g_new = g.saturating_add(units).max(least);
             if g_new < g1 {
                 self.table.set(r1, c1, ms.mv.to, g_new, ms.mv.id() as u8);
@@ -431,4 +446,30 @@ pub fn plan_egress(
     request: &EgressRequest,
 ) -> Result<EgressPlan, EgressError> {
     Planner::new(elevation_m, geometry, rover)?.plan(start, request)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ceil_units;
+
+    #[test]
+    fn ceil_units_is_the_saturating_ceiling() {
+        for x in [
+            0.0,
+            0.25,
+            1.0,
+            1.0000001,
+            7.5,
+            4096.0,
+            1e9,
+            4294967295.0,
+            4294967295.5,
+            1e12,
+        ] {
+            assert_eq!(ceil_units(x), x.ceil() as u32, "{x}");
+        }
+        for x in [-3.5, -0.0, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(ceil_units(x), x.ceil() as u32, "{x}");
+        }
+    }
 }

@@ -116,7 +116,10 @@ mod tests {
             } else {
                 let peeked = heap.peek_cheap().copied();
                 let (k, item) = heap.pop().unwrap_or_else(|| panic!("empty"));
-                assert!(peeked.is_none_or(|p| p == item), "peek promised the next pop");
+                assert!(
+                    peeked.is_none_or(|p| p == item),
+                    "peek promised the next pop"
+                );
                 peeks += usize::from(peeked.is_some());
                 assert_eq!(Some(std::cmp::Reverse(k)), reference.pop());
                 floor = k;
