@@ -15,12 +15,6 @@ use crate::terrain::GridGeometry;
 /// million cell lengths; moves past that are not searched.
 const UNITS_PER_CELL: f64 = 4096.0;
 
-/// Plans egress paths on one DEM for one rover. Build it once per DEM: it checks the inputs,
-/// precomputes the wheel stencils of the lattice and keeps its search memory between calls,
-/// so each [`Planner::plan`] after the first allocates nothing once warm. A state's
-/// traversability costs 16 DEM loads, so it is evaluated where the search needs it rather
-/// than cached (a cache of 67 million states on 2048² would cost more to fill than the
-/// search reads).
 /// The lower bound on the cost left that orders the search (tests compare the three).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Bound {
@@ -34,6 +28,12 @@ pub(super) enum Bound {
     Zero,
 }
 
+/// Plans egress paths on one DEM for one rover. Build it once per DEM: it checks the inputs,
+/// precomputes the wheel stencils of the lattice and keeps its search memory between calls,
+/// so each [`Planner::plan`] after the first allocates nothing once warm. A state's
+/// traversability costs 16 DEM loads, so it is evaluated where the search needs it rather
+/// than cached (a cache of 67 million states on 2048² would cost more to fill than the
+/// search reads).
 #[derive(Debug)]
 pub struct Planner<'a> {
     z: &'a [f32],

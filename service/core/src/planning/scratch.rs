@@ -6,8 +6,8 @@
 //! share of them, so whole-grid arrays would be mostly wasted memory and time to clear. Pages
 //! are written one after the other into one block, which each search starts over (clearing a
 //! page when it is handed out again), so repeated searches on one planner allocate nothing
-//! once warm. A state's cost and
-//! predecessor share one word, so looking a state up costs one cache miss, not two.
+//! once warm. A state's cost and predecessor share one word, so looking a state up costs one
+//! cache miss, not two.
 
 use super::lattice::HEADINGS;
 
