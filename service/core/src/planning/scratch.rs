@@ -4,10 +4,9 @@
 //!
 //! A 2048² grid has 67 million states; a search that heads out of the map touches a small
 //! share of them, so whole-grid arrays would be mostly wasted memory and time to clear. Pages
-//! are written one after the other into one block, which each search starts over (clearing a
-//! page when it is handed out again), so repeated searches on one planner allocate nothing
-//! once warm. A state's cost and predecessor share one word, so looking a state up costs one
-//! cache miss, not two.
+//! go back to a free list at the start of each search and are cleared when handed out again,
+//! so repeated searches on one planner allocate nothing once warm. A state's cost and
+//! predecessor share one word, so looking a state up costs one cache miss, not two.
 
 use super::lattice::HEADINGS;
 
@@ -37,26 +36,23 @@ fn split(w: u64) -> (u32, u8) {
 
 const FRESH: u64 = (u32::MAX as u64) << 8 | NONE as u64;
 
-/// Most states the table reserves address space for up front (1 GiB of words): a search
-/// never moves its table while it stays below this. Address space only: the kernel backs a
-/// page of it when the search first writes there.
-const RESERVE_STATES: usize = 1 << 27;
+#[derive(Debug, Clone)]
+struct Page {
+    states: Vec<u64>,
+}
 
 /// Cost so far (`u32::MAX`: not reached) and predecessor byte of every state.
 #[derive(Debug, Clone, Default)]
 pub struct StateTable {
     pages_across: usize,
-    /// Each page's place in `states` (in pages), `NO_PAGE` before it is first written.
     page_of: Vec<u32>,
-    /// The allocated pages, one after the other in the order they were first written: one
-    /// lookup in `page_of` and one in here per state, rather than a page's own allocation
-    /// behind a second pointer.
-    states: Vec<u64>,
+    pages: Vec<Page>,
+    in_use: Vec<u32>,
+    free: Vec<u32>,
 }
 
 impl StateTable {
-    /// Forgets every state and sizes the table for a rows x cols grid. The memory of the
-    /// previous search is kept and written over.
+    /// Forgets every state and sizes the table for a rows x cols grid.
     pub fn reset(&mut self, rows: usize, cols: usize) {
         let across = cols.div_ceil(PAGE_SIDE);
         let count = across * rows.div_ceil(PAGE_SIDE);
@@ -69,17 +65,13 @@ impl StateTable {
                 *slot = NO_PAGE;
             }
         }
-        self.states.clear();
-        // Room for every page of the grid (up to the reserve), so that the pages never move;
-        // where even that much address space is refused, the table grows as it goes.
-        let wanted = count.saturating_mul(PAGE_STATES).min(RESERVE_STATES);
-        let _ = self.states.try_reserve(wanted);
+        self.free.append(&mut self.in_use);
     }
 
     /// Pages in use.
     #[cfg(test)]
     pub fn pages_in_use(&self) -> usize {
-        self.states.len() / PAGE_STATES
+        self.in_use.len()
     }
 
     #[inline]
@@ -90,32 +82,30 @@ impl StateTable {
         (page, within)
     }
 
-    /// Where a state's word is in `states`, if its page is allocated.
-    #[inline]
-    fn slot(&self, row: usize, col: usize, heading: usize) -> Option<usize> {
-        let (page, within) = self.locate(row, col, heading);
-        match self.page_of.get(page) {
-            Some(&p) if p != NO_PAGE => Some(p as usize * PAGE_STATES + within),
-            _ => None,
-        }
-    }
-
     /// Cost so far and predecessor byte of a state.
     #[inline]
     pub fn get(&self, row: usize, col: usize, heading: usize) -> (u32, u8) {
-        split(
-            self.slot(row, col, heading)
-                .and_then(|i| self.states.get(i).copied())
-                .unwrap_or(FRESH),
-        )
+        let (page, within) = self.locate(row, col, heading);
+        match self.page_of.get(page) {
+            Some(&p) if p != NO_PAGE => split(
+                self.pages
+                    .get(p as usize)
+                    .and_then(|pg| pg.states.get(within).copied())
+                    .unwrap_or(FRESH),
+            ),
+            _ => (u32::MAX, NONE),
+        }
     }
 
     /// Brings a state's word toward the cache ahead of its [`StateTable::get`] (a hint: see
     /// [`crate::memory::prefetch`]); nothing for a state whose page is not allocated.
     #[inline]
     pub fn prefetch(&self, row: usize, col: usize, heading: usize) {
-        if let Some(i) = self.slot(row, col, heading) {
-            crate::memory::prefetch(&self.states, i);
+        let (page, within) = self.locate(row, col, heading);
+        if let Some(&p) = self.page_of.get(page)
+            && let Some(pg) = self.pages.get(p as usize)
+        {
+            crate::memory::prefetch(&pg.states, within);
         }
     }
 
@@ -126,7 +116,11 @@ impl StateTable {
         let Some(p) = self.page_index(page) else {
             return;
         };
-        if let Some(w) = self.states.get_mut(p * PAGE_STATES + within) {
+        if let Some(w) = self
+            .pages
+            .get_mut(p)
+            .and_then(|pg| pg.states.get_mut(within))
+        {
             *w = word(g, link);
         }
     }
@@ -134,8 +128,14 @@ impl StateTable {
     /// Marks a state closed.
     #[inline]
     pub fn close(&mut self, row: usize, col: usize, heading: usize) {
-        if let Some(i) = self.slot(row, col, heading)
-            && let Some(w) = self.states.get_mut(i)
+        let (page, within) = self.locate(row, col, heading);
+        let Some(&p) = self.page_of.get(page) else {
+            return;
+        };
+        if let Some(w) = self
+            .pages
+            .get_mut(p as usize)
+            .and_then(|pg| pg.states.get_mut(within))
         {
             *w |= u64::from(CLOSED);
         }
@@ -146,12 +146,25 @@ impl StateTable {
         if slot != NO_PAGE {
             return Some(slot as usize);
         }
-        let p = self.states.len() / PAGE_STATES;
-        self.states.resize(self.states.len() + PAGE_STATES, FRESH);
+        let p = match self.free.pop() {
+            Some(p) => {
+                if let Some(pg) = self.pages.get_mut(p as usize) {
+                    pg.states.fill(FRESH);
+                }
+                p
+            }
+            None => {
+                self.pages.push(Page {
+                    states: vec![FRESH; PAGE_STATES],
+                });
+                (self.pages.len() - 1) as u32
+            }
+        };
+        self.in_use.push(p);
         if let Some(s) = self.page_of.get_mut(page) {
-            *s = p as u32;
+            *s = p;
         }
-        Some(p)
+        Some(p as usize)
     }
 }
 
@@ -175,7 +188,6 @@ mod tests {
         assert_eq!(t.get(99, 69, 15), (u32::MAX, NONE));
         t.set(50, 50, 1, 2, 0);
         assert_eq!(t.get(0, 0, 0), (u32::MAX, NONE));
-        assert_eq!(t.pages_in_use(), 1);
-        assert!(t.states.capacity() >= 2 * PAGE_STATES, "the memory is kept");
+        assert_eq!((t.pages_in_use(), t.pages.len()), (1, 2));
     }
 }
