@@ -273,13 +273,8 @@ impl<'a> Planner<'a> {
         self.table.prefetch(row, col, heading);
         if let Some(moves) = self.stencils.moves.get(heading) {
             for ms in moves {
-                if ms.reach.fits(row, col, rows, cols) {
-                    let (dr, dc) = ms.mv.d_row_col();
-                    self.table.prefetch(
-                        (row as isize + dr) as usize,
-                        (col as isize + dc) as usize,
-                        ms.mv.to,
-                    );
+                if let Some((r1, c1)) = ms.destination(row, col, rows, cols) {
+                    self.table.prefetch(r1, c1, ms.mv.to);
                 }
             }
         }
@@ -312,12 +307,9 @@ impl<'a> Planner<'a> {
         // misses overlap (with each other and with the start pose below).
         let mut dest = [None; 3];
         for (d, ms) in dest.iter_mut().zip(moves) {
-            if ms.reach.fits(row, col, rows, cols) {
-                let (dr, dc) = ms.mv.d_row_col();
-                let (r1, c1) = ((row as isize + dr) as usize, (col as isize + dc) as usize);
-                *d = Some((r1, c1, self.table.get(r1, c1, ms.mv.to)));
-            } else {
-                blocked.add(Blocked::OffMap);
+            match ms.destination(row, col, rows, cols) {
+                Some((r1, c1)) => *d = Some((r1, c1, self.table.get(r1, c1, ms.mv.to))),
+                None => blocked.add(Blocked::OffMap),
             }
         }
         let Some((here, _)) = self.stencils.state.get(heading) else {

@@ -162,6 +162,24 @@ pub struct MoveStencil {
     pub segment_m: f64,
 }
 
+impl MoveStencil {
+    /// The destination cell of this move from cell (row, col) of a rows x cols grid, when
+    /// everything the move reads lies on the grid.
+    #[inline]
+    pub fn destination(
+        &self,
+        row: usize,
+        col: usize,
+        rows: usize,
+        cols: usize,
+    ) -> Option<(usize, usize)> {
+        self.reach.fits(row, col, rows, cols).then(|| {
+            let (dr, dc) = self.mv.d_row_col();
+            ((row as isize + dr) as usize, (col as isize + dc) as usize)
+        })
+    }
+}
+
 /// The stencils of a lattice on one grid.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Stencils {
