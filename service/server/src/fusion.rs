@@ -111,10 +111,12 @@ pub struct HazardOutcome {
     pub egress_kept: usize,
 }
 
-/// One fusion to run: the window's, and with every few the regional map's.
+/// One fusion to run: the window's, and with every few the regional map's. A job without a
+/// window fuses the regional map alone, ahead of the first frames (its orbital prior): it
+/// sends nothing back by itself; its outcome goes back with the next fusion's.
 #[derive(Debug)]
 pub struct FusionJob {
-    pub window: FusionInputs,
+    pub window: Option<FusionInputs>,
     pub regional: Option<FusionInputs>,
 }
 
@@ -251,6 +253,12 @@ impl FusionWorker {
                     _ => None,
                 }
             };
+            let Some(window) = job.window else {
+                if let Some(inputs) = job.regional {
+                    carried = Some(solve_regional(inputs, &mut regional_map));
+                }
+                continue;
+            };
             // The regional map is solved after the window's sites are sent (they use the
             // one before), so that it never delays them. The very first one is solved
             // beside the window's, on a second thread (the other core is mostly idle);
@@ -271,7 +279,7 @@ impl FusionWorker {
                         None
                     }
                 };
-                let (result, solve_time) = timed_window(&job.window);
+                let (result, solve_time) = timed_window(&window);
                 let needs_first = match (&hazard, &result) {
                     (Some(h), Ok(fused)) => h.needs_regional_map(fused),
                     _ => false,
@@ -391,7 +399,7 @@ mod tests {
         let worker = FusionWorker::start(None, 2).unwrap_or_else(|e| panic!("{e}"));
         let inputs = d.fusion_inputs().unwrap_or_else(|e| panic!("{e}"));
         assert!(worker.submit(FusionJob {
-            window: inputs,
+            window: Some(inputs),
             regional: None,
         }));
         let start = Instant::now();
@@ -406,6 +414,44 @@ mod tests {
         assert_eq!(fused.t_ns, 5);
         assert!(fused.converged);
         drop(worker); // joins the thread
+    }
+
+    #[test]
+    fn a_regional_map_fused_ahead_goes_back_with_the_next_fusion() {
+        let mut regional = window(48);
+        let g = regional.geometry().unwrap_or_else(|e| panic!("{e}"));
+        regional
+            .set_prior(Some(pinpoint_core::terrain::rolling::PriorDem {
+                geometry: g,
+                elevation_m: vec![7.0; g.len()],
+            }))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let mut d = window(64);
+        d.add_points(5, &readings(&d, 0));
+        let worker = FusionWorker::start(None, 2).unwrap_or_else(|e| panic!("{e}"));
+        let ahead = regional
+            .prior_fusion_inputs()
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(worker.submit(FusionJob {
+            window: None,
+            regional: Some(ahead),
+        }));
+        // Nothing comes back for the regional map alone.
+        std::thread::sleep(Duration::from_millis(200));
+        assert!(worker.try_result().is_none());
+        let inputs = d.fusion_inputs().unwrap_or_else(|e| panic!("{e}"));
+        assert!(worker.submit(FusionJob {
+            window: Some(inputs),
+            regional: None,
+        }));
+        let outcome = worker.wait_result().unwrap_or_else(|| panic!("no result"));
+        assert_eq!(outcome.result.map(|f| f.t_ns), Ok(5));
+        let map = outcome
+            .regional
+            .unwrap_or_else(|| panic!("the regional outcome did not come back"))
+            .result
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(map.elevation_m.iter().all(|&v| (v - 7.0).abs() < 1e-3));
     }
 
     /// Solve times of the rolling DEM's fusion (cold, then warm after a shift) at the window

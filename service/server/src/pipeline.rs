@@ -241,6 +241,7 @@ fn run_terrain(
     shared: &SharedView,
 ) {
     use std::sync::mpsc::RecvTimeoutError;
+    terrain.fuse_regional_prior();
     // The DEM answer the last view served (first: the initial one).
     let mut dem = shared
         .view

@@ -165,6 +165,33 @@ impl TerrainStage {
         }
     }
 
+    /// Fuses the regional map from its prior alone, ahead of the first frame, when it has one
+    /// (an orbital DEM): the first fusions' egress is then planned on that map at once. The
+    /// first fusion would otherwise solve it beside its own window, on the frame -> site path
+    /// (the two shared the cores: 112-135 ms where the next fusions took 78-84). Nothing is
+    /// sent without a prior, and a map that cannot be fused is only logged: the first fusion
+    /// then fuses it as before.
+    pub fn fuse_regional_prior(&mut self) {
+        let Some(map) = &self.regional else {
+            return;
+        };
+        let inputs = match map.prior_fusion_inputs() {
+            Ok(inputs) => inputs,
+            Err(RollingError::NoReadings) => return,
+            Err(e) => {
+                tracing::warn!("the regional map's prior cannot be fused: {e}");
+                return;
+            }
+        };
+        let job = FusionJob {
+            window: None,
+            regional: Some(inputs),
+        };
+        if !self.worker.as_ref().is_some_and(|w| w.submit(job)) {
+            tracing::warn!("the fusion thread did not take the regional map's prior");
+        }
+    }
+
     /// The regional map's grid, when there is one.
     pub fn regional_geometry(&self) -> Option<pinpoint_core::terrain::grid::GridGeometry> {
         self.regional.as_ref().and_then(|m| m.geometry().ok())
@@ -367,7 +394,7 @@ impl TerrainStage {
                 }
             });
         let job = FusionJob {
-            window: inputs,
+            window: Some(inputs),
             regional,
         };
         let prepare_s = prepare_start.elapsed().as_secs_f64();

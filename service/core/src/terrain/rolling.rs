@@ -700,6 +700,18 @@ impl RollingDem {
     /// A copy of what a fusion of the window needs. [`RollingError::NoReadings`] before the
     /// first LIDAR reading in the window.
     pub fn fusion_inputs(&self) -> Result<FusionInputs, RollingError> {
+        self.inputs(false)
+    }
+
+    /// [`RollingDem::fusion_inputs`], or before any LIDAR reading the prior DEM's alone
+    /// (smoothed by the same energy): for a map whose prior is worth a fused map of its own
+    /// (`pinpointd`'s regional map, fused from its orbital DEM before the descent's first
+    /// frame). [`RollingError::NoReadings`] with neither readings nor a prior in the window.
+    pub fn prior_fusion_inputs(&self) -> Result<FusionInputs, RollingError> {
+        self.inputs(true)
+    }
+
+    fn inputs(&self, prior_alone: bool) -> Result<FusionInputs, RollingError> {
         let geometry = self.geometry()?;
         let n = geometry.len();
         let c = &self.cells;
@@ -733,7 +745,7 @@ impl RollingDem {
                 prior_m.extend(prior.iter().map(|&v| f64::from(v as f32)));
             }
         }
-        if !count.iter().any(|&c| c > 0) {
+        if !(count.iter().any(|&c| c > 0) || prior_alone && has_prior.iter().any(|&p| p)) {
             return Err(RollingError::NoReadings);
         }
         // Cells without an image value take the median of those with one.
@@ -1048,7 +1060,7 @@ impl FusionInputs {
                 elevation_m: m,
             })
             .collect();
-        if readings.is_empty() {
+        if readings.is_empty() && self.prior.is_none() {
             return Err(RollingError::NoReadings);
         }
         // The previous map where it has a value, the paper's initialisation elsewhere (made
@@ -1066,6 +1078,12 @@ impl FusionInputs {
         let mut initial = match moved {
             _ if previous_everywhere => self.previous_m.clone(),
             Some(filled) => filled,
+            // No reading yet (`prior_fusion_inputs`): the prior, its holes from the nearest.
+            None if readings.is_empty() => self
+                .prior
+                .as_ref()
+                .and_then(|(prior_m, _)| fill_from_nearest(g.rows, g.cols, prior_m))
+                .ok_or(RollingError::NoReadings)?,
             None => fusion::init::paper_init(g.rows, g.cols, &readings)?,
         };
         let mut warm = previous_everywhere || warm_from_moved;
@@ -1838,6 +1856,52 @@ mod tests {
         );
         // And the prior fills every cell.
         assert!(b.elevation_m.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn a_prior_is_fused_alone_only_when_asked_and_only_where_there_is_one() {
+        let c = config(64, 1.0);
+        let mut d = dem(c);
+        assert_eq!(
+            d.prior_fusion_inputs().err(),
+            Some(RollingError::NoReadings)
+        );
+        // A tilted orbital map over the window: 0.1 m a metre east.
+        let g = GridGeometry::centred(0.0, 0.0, 4.0, 40, 40).unwrap_or_else(|e| panic!("{e}"));
+        let elevation_m = (0..g.len())
+            .map(|i| 20.0 + 0.1 * g.cell_centre(i / g.cols, i % g.cols).0 as f32)
+            .collect();
+        d.set_prior(Some(PriorDem {
+            geometry: g,
+            elevation_m,
+        }))
+        .unwrap_or_else(|e| panic!("{e}"));
+        // The window's own fusion still waits for a reading.
+        assert_eq!(d.fusion_inputs().err(), Some(RollingError::NoReadings));
+        let fused = d
+            .prior_fusion_inputs()
+            .and_then(|i| i.solve())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(fused.sample_count.iter().sum::<u32>(), 0);
+        let w = fused.geometry;
+        for (i, v) in fused.elevation_m.iter().enumerate() {
+            let east = w.cell_centre(i / w.cols, i % w.cols).0;
+            // The plane, up to the prior's own 4 m steps and the smoothing at the edges.
+            assert!(
+                (f64::from(*v) - (20.0 + 0.1 * east)).abs() < 0.6,
+                "{i}: {v}"
+            );
+        }
+        let rise = fused.elevation_m[w.index(32, 60)] - fused.elevation_m[w.index(32, 3)];
+        assert!((rise - 5.7).abs() < 0.5, "{rise}");
+        // With readings it is the ordinary fusion.
+        d.add_points(1, &[Point3::new(0.5, 0.5, 30.0)]);
+        assert_eq!(
+            d.prior_fusion_inputs()
+                .and_then(|i| i.solve())
+                .map(|f| f.sample_count.iter().sum::<u32>()),
+            Ok(1)
+        );
     }
 
     #[test]
