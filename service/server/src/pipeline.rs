@@ -253,10 +253,16 @@ fn run_terrain(
         let mut changed = false;
         match inbox.recv_timeout(TERRAIN_POLL) {
             Ok(msg) => {
+                // A fusion that falls due goes out after the frame that made it due, not after
+                // the frames queued behind it: at the first LIDAR frame, the range image and a
+                // camera frame arrive together, and orthorectifying the image (10-25 ms) would
+                // age the range image's data before its fusion.
                 terrain.ingest(&msg.frame, msg.pose, Some(msg.accepted_at));
+                terrain.poll_fusion(Instant::now());
                 changed = true;
                 while let Ok(msg) = inbox.try_recv() {
                     terrain.ingest(&msg.frame, msg.pose, Some(msg.accepted_at));
+                    terrain.poll_fusion(Instant::now());
                 }
             }
             Err(RecvTimeoutError::Timeout) => {}
