@@ -20,6 +20,28 @@ pub(crate) fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
     times.get(times.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
+/// What [`yardstick_ms`] times, for the JSON.
+pub(crate) const YARDSTICK: &str = "Horn slope of a fixed 1024 x 1024 DEM (an analytic surface at 0.25 m), one thread, median of 15";
+
+/// The machine's speed at this moment, ms ([`YARDSTICK`]): fixed work, so that a run's
+/// figures can be read against the phase the machine was in (the shared dev VM runs the same
+/// code up to twice as slow from one hour to the next).
+pub(crate) fn yardstick_ms() -> f64 {
+    let side = 1024;
+    let Ok(grid) = GridGeometry::centred(0.0, 0.0, 0.25, side, side) else {
+        return f64::NAN;
+    };
+    let dem: Vec<f32> = (0..side * side)
+        .map(|i| {
+            let (r, c) = ((i / side) as f32, (i % side) as f32);
+            3.0 * (0.013 * c).sin() * (0.011 * r).cos() + 0.002 * c
+        })
+        .collect();
+    median_ms(15, || {
+        let _ = pinpoint_core::hazard::slope::horn_slope_deg(&dem, &grid);
+    })
+}
+
 /// Why a benchmark could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {

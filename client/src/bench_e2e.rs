@@ -742,8 +742,11 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
         frames: &frames,
         duration_s,
     };
+    let before_ms = crate::bench::yardstick_ms();
     let shm = nominal_run(&spec("shm"), args).await?;
+    let between_ms = crate::bench::yardstick_ms();
     let grpc = nominal_run(&spec("grpc"), args).await?;
+    let after_ms = crate::bench::yardstick_ms();
     let shm_fast = throughput_run(&spec("shm")).await?;
     let grpc_fast = throughput_run(&spec("grpc")).await?;
     let load = if args.load_factor > 0.0 {
@@ -778,6 +781,12 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
         "shm_fast": shm_fast,
         "grpc_fast": grpc_fast,
         "load": load,
+        "vm_yardstick": {
+            "what": crate::bench::YARDSTICK,
+            "before_shm_ms": before_ms,
+            "between_ms": between_ms,
+            "after_grpc_ms": after_ms,
+        },
         "notes": [
             "Latency quantiles from /metrics are the upper bound of the cumulative histogram bucket where the quantile falls; null without observations or when it falls in +Inf.",
             "Top-level latencies and site queries come from the nominal iceoryx2 run (real-time feed): state_update = pinpoint_frame_to_state_seconds (accepted -> state updated), lidar_to_dem = stage dem_lidar (one LIDAR frame's returns into the rolling DEM and the regional map; the demo's frames have 121 or 4096 returns), frame_to_site = pinpoint_frame_to_site_seconds (the newest frame a fusion took -> its sites published), shm_ingest = pinpoint_shm_ingest_seconds (iceoryx2 publish stamp -> accepted).",
@@ -785,6 +794,7 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
             "Site queries: N tasks sharing one gRPC channel, together at query_rate_hz, from the first site until the feed ends; every answer timed.",
             "The load run flies the flash LIDAR at 128 x 128 (16384 returns a frame; the demo's is 64 x 64): lidar_16k_to_dem_p99_ms is its dem_lidar p99 (stripe frames of 121 returns are in the same histogram).",
             "peak_rss_mb = VmHWM of the nominal runs' pinpointd. The load run samples VmRSS every 0.5 s; growth = (max after warm-up - value at warm-up) / value at warm-up, end growth the same with the last sample, warm-up = the first quarter of the run; rss_max_mb_per_5s is the series.",
+            "vm_yardstick: fixed work timed in this process with no pinpointd running, before the iceoryx2 nominal run, between it and the gRPC one, and after that: the machine's speed during each run, to read the figures against (on the 2-core dev VM it took 4.2 ms in a quiet phase and up to twice that in slow ones).",
             "The simulated acquisition's frames are rendered before the runs and replayed by this process on the same 2 cores as pinpointd and the query clients (until 2026-12-14 they were rendered live, at about 0.1 core on average and in bursts)."
         ],
     }))
