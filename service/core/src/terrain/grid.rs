@@ -98,19 +98,20 @@ impl GridGeometry {
 
     /// The cell holding map point (east, north), or None outside the grid.
     pub fn cell_of(&self, east_m: f64, north_m: f64) -> Option<(usize, usize)> {
+        Some((self.row_of(north_m)?, self.col_of(east_m)?))
+    }
+
+    /// The column holding map easting `east_m`, or None outside the grid ([`Self::cell_of`]
+    /// takes a column and a row independently).
+    pub fn col_of(&self, east_m: f64) -> Option<usize> {
         let col = ((east_m - self.origin_east_m) / self.cell_size_m).floor();
+        (col.is_finite() && col >= 0.0 && (col as usize) < self.cols).then_some(col as usize)
+    }
+
+    /// The row holding map northing `north_m`, or None outside the grid.
+    pub fn row_of(&self, north_m: f64) -> Option<usize> {
         let row = ((self.origin_north_m - north_m) / self.cell_size_m).floor();
-        if col.is_finite()
-            && row.is_finite()
-            && col >= 0.0
-            && row >= 0.0
-            && (col as usize) < self.cols
-            && (row as usize) < self.rows
-        {
-            Some((row as usize, col as usize))
-        } else {
-            None
-        }
+        (row.is_finite() && row >= 0.0 && (row as usize) < self.rows).then_some(row as usize)
     }
 
     /// Row-major index of a cell.

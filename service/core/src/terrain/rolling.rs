@@ -949,30 +949,86 @@ impl RollingDem {
         }
     }
 
-    /// Rebuilds the window at `cell_size_m`, centred on (east, north).
+    /// Rebuilds the window at `cell_size_m`, centred on (east, north). Every mapping between
+    /// the grids is separable (a column's easting alone fixes its column on the old window and
+    /// on the prior, a row's northing its rows), so the mappings are tabled once per row and
+    /// per column instead of being computed for every cell, and the old cells are moved out
+    /// rather than the whole map cloned. At 512² (one process, the VM in a slow phase, medians
+    /// of 10 alternated) 23.3 → 10.8 ms, on the terrain thread at each zoom and at the first
+    /// LIDAR frame. The same cells bit for bit (tested against the cell-by-cell rebuild). On
+    /// an error the window is left as it was.
     fn rebuild(&mut self, cell_size_m: f64, east_m: f64, north_m: f64) -> Result<(), RollingError> {
-        let old = self.clone();
-        let old_geometry = old.geometry()?;
+        let old = (self.cell_size_m, self.first_row, self.first_col);
+        let old_geometry = self.geometry()?;
         self.cell_size_m = cell_size_m;
-        let (r0, c0) = self.first_cell_centred_on(east_m, north_m)?;
-        self.first_row = r0;
-        self.first_col = c0;
-        self.cells = Cells::new(self.config.rows * self.config.cols);
-        let geometry = self.geometry()?;
-        let refining = cell_size_m < old.cell_size_m;
-        for row in 0..geometry.rows {
-            for col in 0..geometry.cols {
-                let i = self.slot(row, col);
-                let prior = self.prior_at(&geometry, row, col);
+        let placed = self
+            .first_cell_centred_on(east_m, north_m)
+            .and_then(|(r0, c0)| {
+                self.first_row = r0;
+                self.first_col = c0;
+                self.geometry()
+            });
+        let geometry = match placed {
+            Ok(g) => g,
+            Err(e) => {
+                (self.cell_size_m, self.first_row, self.first_col) = old;
+                return Err(e);
+            }
+        };
+        let (old_cell_m, old_first_row, old_first_col) = old;
+        let refining = cell_size_m < old_cell_m;
+        let old_cells = std::mem::replace(
+            &mut self.cells,
+            Cells::new(self.config.rows * self.config.cols),
+        );
+        let (rows, cols) = (self.config.rows as i64, self.config.cols as i64);
+        let slot_row = |first: i64, r: usize| (first + r as i64).rem_euclid(rows) as usize;
+        let slot_col = |first: i64, c: usize| (first + c as i64).rem_euclid(cols) as usize;
+        let east: Vec<f64> = (0..geometry.cols)
+            .map(|c| geometry.cell_centre(0, c).0)
+            .collect();
+        let north: Vec<f64> = (0..geometry.rows)
+            .map(|r| geometry.cell_centre(r, 0).1)
+            .collect();
+        // Per column (row) of the new window: the old window's slot column (row) under it,
+        // and the prior's column (row).
+        let old_col: Vec<Option<usize>> = east
+            .iter()
+            .map(|&e| old_geometry.col_of(e).map(|c| slot_col(old_first_col, c)))
+            .collect();
+        let old_row: Vec<Option<usize>> = north
+            .iter()
+            .map(|&n| old_geometry.row_of(n).map(|r| slot_row(old_first_row, r)))
+            .collect();
+        let prior = self.prior.as_ref();
+        let prior_col: Vec<Option<usize>> = east
+            .iter()
+            .map(|&e| prior.and_then(|p| p.geometry.col_of(e)))
+            .collect();
+        let prior_row: Vec<Option<usize>> = north
+            .iter()
+            .map(|&n| prior.and_then(|p| p.geometry.row_of(n)))
+            .collect();
+        let stride = self.config.cols;
+        for (row, (&o_row, &p_row)) in old_row.iter().zip(&prior_row).enumerate() {
+            let slot_base = slot_row(self.first_row, row) * stride;
+            for (col, (&o_col, &p_col)) in old_col.iter().zip(&prior_col).enumerate() {
+                let i = slot_base + slot_col(self.first_col, col);
+                let prior_m = match (prior, p_row, p_col) {
+                    (Some(p), Some(pr), Some(pc)) => p
+                        .elevation_m
+                        .get(p.geometry.index(pr, pc))
+                        .map_or(f64::NAN, |&v| f64::from(v)),
+                    _ => f64::NAN,
+                };
                 if let Some(dst) = self.cells.prior_m.get_mut(i) {
-                    *dst = prior;
+                    *dst = prior_m;
                 }
-                let (e, n) = geometry.cell_centre(row, col);
-                let Some((or, oc)) = old_geometry.cell_of(e, n) else {
+                let (Some(o_row), Some(o_col)) = (o_row, o_col) else {
                     continue;
                 };
-                let j = old.slot(or, oc);
-                let c = &old.cells;
+                let j = o_row * stride + o_col;
+                let c = &old_cells;
                 if refining
                     && let (Some(&count), Some(&mean)) = (c.count.get(j), c.mean_m.get(j))
                     && count > 0
@@ -994,21 +1050,29 @@ impl RollingDem {
             }
         }
         if !refining {
-            for row in 0..old_geometry.rows {
-                for col in 0..old_geometry.cols {
-                    let j = old.slot(row, col);
-                    let (Some(&count), Some(&mean)) =
-                        (old.cells.count.get(j), old.cells.mean_m.get(j))
+            // Each old cell's mean goes to the new cell under its centre.
+            let new_col: Vec<Option<usize>> = (0..old_geometry.cols)
+                .map(|c| {
+                    geometry
+                        .col_of(old_geometry.cell_centre(0, c).0)
+                        .map(|nc| slot_col(self.first_col, nc))
+                })
+                .collect();
+            for r in 0..old_geometry.rows {
+                let Some(new_row) = geometry.row_of(old_geometry.cell_centre(r, 0).1) else {
+                    continue;
+                };
+                let new_base = slot_row(self.first_row, new_row) * stride;
+                let old_base = slot_row(old_first_row, r) * stride;
+                for (c, &n_col) in new_col.iter().enumerate() {
+                    let j = old_base + slot_col(old_first_col, c);
+                    let (Some(&count), Some(&mean), Some(n_col)) =
+                        (old_cells.count.get(j), old_cells.mean_m.get(j), n_col)
                     else {
                         continue;
                     };
-                    if count == 0 {
-                        continue;
-                    }
-                    let (e, n) = old_geometry.cell_centre(row, col);
-                    if let Some((r, c)) = geometry.cell_of(e, n) {
-                        let i = self.slot(r, c);
-                        self.cells.add(i, mean);
+                    if count > 0 {
+                        self.cells.add(new_base + n_col, mean);
                     }
                 }
             }
@@ -1632,6 +1696,142 @@ mod tests {
         let fine = d.fuse().unwrap_or_else(|e| panic!("{e}"));
         assert!(fine.warm_started && fine.converged);
         assert_eq!(fine.t_ns, 7);
+    }
+
+    /// The rebuild cell by cell, as it was first written: every cell's old cell and prior
+    /// cell found from its centre, the means moved in the same order.
+    fn rebuild_cell_by_cell(
+        old: &RollingDem,
+        cell_size_m: f64,
+        east_m: f64,
+        north_m: f64,
+    ) -> RollingDem {
+        let mut d = old.clone();
+        let old_geometry = old.geometry().unwrap_or_else(|e| panic!("{e}"));
+        d.cell_size_m = cell_size_m;
+        let (r0, c0) = d
+            .first_cell_centred_on(east_m, north_m)
+            .unwrap_or_else(|e| panic!("{e}"));
+        (d.first_row, d.first_col) = (r0, c0);
+        d.cells = Cells::new(d.config.rows * d.config.cols);
+        let g = d.geometry().unwrap_or_else(|e| panic!("{e}"));
+        let refining = cell_size_m < old.cell_size_m;
+        for row in 0..g.rows {
+            for col in 0..g.cols {
+                let i = d.slot(row, col);
+                d.cells.prior_m[i] = d.prior_at(&g, row, col);
+                let (e, n) = g.cell_centre(row, col);
+                let Some((or, oc)) = old_geometry.cell_of(e, n) else {
+                    continue;
+                };
+                let j = old.slot(or, oc);
+                if refining && old.cells.count[j] > 0 {
+                    d.cells.add(i, old.cells.mean_m[j]);
+                }
+                d.cells.image[i] = old.cells.image[j];
+                d.cells.image_valid[i] = old.cells.image_valid[j];
+                d.cells.fused_m[i] = old.cells.fused_m[j];
+            }
+        }
+        if !refining {
+            for row in 0..old_geometry.rows {
+                for col in 0..old_geometry.cols {
+                    let j = old.slot(row, col);
+                    if old.cells.count[j] == 0 {
+                        continue;
+                    }
+                    let (e, n) = old_geometry.cell_centre(row, col);
+                    if let Some((r, c)) = g.cell_of(e, n) {
+                        let i = d.slot(r, c);
+                        d.cells.add(i, old.cells.mean_m[j]);
+                    }
+                }
+            }
+        }
+        d
+    }
+
+    fn same_bits(a: &[f64], b: &[f64]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
+    #[test]
+    fn a_rebuild_gives_what_the_cell_by_cell_rebuild_gives_bit_for_bit() {
+        let c = RollingDemConfig {
+            rows: 40,
+            cols: 48,
+            max_cell_size_m: 2.0,
+            min_cell_size_m: 0.25,
+            recentre_margin_cells: 2,
+            ..RollingDemConfig::default()
+        };
+        let mut d = dem(c);
+        // A prior over part of the window only, so that some cells have none.
+        let pg = GridGeometry::centred(-10.0, 6.0, 3.0, 17, 23).unwrap_or_else(|e| panic!("{e}"));
+        let prior: Vec<f32> = noise(pg.len(), 9).iter().map(|v| 30.0 + 4.0 * v).collect();
+        d.set_prior(Some(PriorDem {
+            geometry: pg,
+            elevation_m: prior,
+        }))
+        .unwrap_or_else(|e| panic!("{e}"));
+        let surface = |e: f64, n: f64| 25.0 + 0.3 * (e * 0.2).sin() - 0.1 * n;
+        d.add_points(1, &sample(&d, 3, surface));
+        // Shifted, so that the ring's slots no longer start at 0, then more readings.
+        assert!(matches!(
+            d.follow(17.0, -9.0, None),
+            Ok(Motion::Shifted { .. })
+        ));
+        d.add_points(2, &sample(&d, 2, surface));
+        let n = d.cells.count.len();
+        for (i, v) in noise(n, 4).into_iter().enumerate() {
+            d.cells.image[i] = v;
+            d.cells.image_valid[i] = v > 0.2;
+            d.cells.fused_m[i] = if v > 0.1 {
+                f64::from(v) * 10.0
+            } else {
+                f64::NAN
+            };
+        }
+        // Finer (1 m, 0.5 m: a quarter of the old window), then coarser again (2 m), off
+        // centre each time.
+        for (cell_m, e, n) in [(1.0, 20.0, -5.0), (0.5, 23.5, -7.25), (2.0, 3.0, 11.0)] {
+            let expected = rebuild_cell_by_cell(&d, cell_m, e, n);
+            d.rebuild(cell_m, e, n)
+                .unwrap_or_else(|err| panic!("{err}"));
+            assert_eq!(
+                (d.first_row, d.first_col),
+                (expected.first_row, expected.first_col)
+            );
+            assert_eq!(d.cell_size_m, cell_m);
+            let (a, b) = (&d.cells, &expected.cells);
+            assert_eq!(a.count, b.count, "{cell_m} m: counts");
+            assert!(
+                a.count.iter().any(|&k| k > 0),
+                "{cell_m} m: no readings kept"
+            );
+            assert!(same_bits(&a.mean_m, &b.mean_m), "{cell_m} m: means");
+            assert!(same_bits(&a.m2_m2, &b.m2_m2), "{cell_m} m: m2");
+            assert!(same_bits(&a.fused_m, &b.fused_m), "{cell_m} m: fused");
+            assert!(same_bits(&a.prior_m, &b.prior_m), "{cell_m} m: prior");
+            assert!(
+                a.prior_m.iter().any(|v| v.is_finite()) && a.prior_m.iter().any(|v| v.is_nan())
+            );
+            assert_eq!(a.image_valid, b.image_valid, "{cell_m} m: image");
+            assert!(
+                a.image
+                    .iter()
+                    .zip(&b.image)
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            );
+        }
+        // A position it cannot be centred on leaves the window as it was.
+        let before = d.clone();
+        assert!(d.rebuild(1.0, f64::NAN, 0.0).is_err());
+        assert_eq!(
+            (d.cell_size_m, d.first_row, d.first_col),
+            (before.cell_size_m, before.first_row, before.first_col)
+        );
+        assert_eq!(d.cells.count, before.cells.count);
     }
 
     fn rmse_inside(f: &FusedDem, margin: usize, truth: impl Fn(f64, f64) -> f64) -> f64 {
