@@ -785,13 +785,16 @@ fn verdict_rows<P: Margins>(
         quick_tan: quick_tan(tan_tilt),
         grad2_max: largest_below(tan_tilt * tan_tilt, |g2| tan_tilt - g2.sqrt() >= 0.0),
     };
+    // The first band's layers become the whole grid's ([`verdict`] appends the other bands
+    // to them), so they are made that large at once: growing them copied the first band again.
+    let capacity = if band.start == 0 { rows * cols } else { n };
     let mut out = VerdictLayers {
-        clearance_m: Vec::with_capacity(n),
-        leg_tilt_deg: Vec::with_capacity(n),
-        leg_strain: Vec::with_capacity(n),
-        leg_yaw_deg: Vec::with_capacity(n),
-        safe: Vec::with_capacity(n),
-        safety: Vec::with_capacity(n),
+        clearance_m: Vec::with_capacity(capacity),
+        leg_tilt_deg: Vec::with_capacity(capacity),
+        leg_strain: Vec::with_capacity(capacity),
+        leg_yaw_deg: Vec::with_capacity(capacity),
+        safe: Vec::with_capacity(capacity),
+        safety: Vec::with_capacity(capacity),
         counts: CheckCounts {
             cells: n,
             ..CheckCounts::default()
