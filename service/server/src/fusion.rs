@@ -230,7 +230,7 @@ impl FusionWorker {
                     solve_time: start.elapsed(),
                 }
             };
-            let timed_window = |window: &FusionInputs| {
+            let timed_window = |window: FusionInputs| {
                 let start = Instant::now();
                 let result = window.solve();
                 (result, start.elapsed())
@@ -279,7 +279,7 @@ impl FusionWorker {
                         None
                     }
                 };
-                let (result, solve_time) = timed_window(&window);
+                let (result, solve_time) = timed_window(window);
                 let needs_first = match (&hazard, &result) {
                     (Some(h), Ok(fused)) => h.needs_regional_map(fused),
                     _ => false,

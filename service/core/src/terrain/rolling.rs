@@ -1094,8 +1094,10 @@ impl RollingDem {
 }
 
 impl FusionInputs {
-    /// Builds the paper's system and solves it (see the module documentation).
-    pub fn solve(&self) -> Result<FusedDem, RollingError> {
+    /// Builds the paper's system and solves it (see the module documentation). The inputs are
+    /// consumed: the warm start, the counts and the sigmas move into the result rather than
+    /// being copied (about 4 MB a fusion at 512²).
+    pub fn solve(mut self) -> Result<FusedDem, RollingError> {
         let g = self.geometry;
         let counts: Vec<f64> = self.count.iter().map(|&c| f64::from(c)).collect();
         let system = MrfSystem::paper_with_prior(
@@ -1140,7 +1142,7 @@ impl FusionInputs {
             .flatten();
         let warm_from_moved = moved.is_some();
         let mut initial = match moved {
-            _ if previous_everywhere => self.previous_m.clone(),
+            _ if previous_everywhere => std::mem::take(&mut self.previous_m),
             Some(filled) => filled,
             // No reading yet (`prior_fusion_inputs`): the prior, its holes from the nearest.
             None if readings.is_empty() => self
@@ -1188,8 +1190,8 @@ impl FusionInputs {
         Ok(FusedDem {
             geometry: g,
             elevation_m,
-            sample_count: self.count.clone(),
-            lidar_sigma_m: self.sigma_m.clone(),
+            sample_count: std::mem::take(&mut self.count),
+            lidar_sigma_m: std::mem::take(&mut self.sigma_m),
             iterations: solution.iterations,
             relative_residual: solution.relative_residual,
             converged: solution.converged,
@@ -1985,7 +1987,7 @@ mod tests {
             .map(|v| if v > 0.95 { 1.0 } else { 0.3 + 0.4 * v })
             .collect();
         inputs.image = Some(image);
-        let cold = inputs.solve().unwrap_or_else(|e| panic!("{e}"));
+        let cold = inputs.clone().solve().unwrap_or_else(|e| panic!("{e}"));
         // Warm: the previous map, and a stripe of new readings.
         inputs.previous_m = cold.elevation_m.iter().map(|&v| f64::from(v)).collect();
         for i in (0..inputs.count.len()).step_by(37).take(2000) {
