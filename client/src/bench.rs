@@ -21,15 +21,16 @@ pub(crate) fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
 }
 
 /// What [`yardstick_ms`] times, for the JSON.
-pub(crate) const YARDSTICK: &str = "Horn slope of a fixed 1024 x 1024 DEM (an analytic surface at 0.25 m), one thread, median of 15";
+pub(crate) const YARDSTICK: &str = "Horn slope of a fixed 1024 x 1024 DEM (an analytic surface at 0.25 m), median of 15, on every core at once (one thread each; one value per thread)";
 
-/// The machine's speed at this moment, ms ([`YARDSTICK`]): fixed work, so that a run's
-/// figures can be read against the phase the machine was in (the shared dev VM runs the same
-/// code up to twice as slow from one hour to the next).
-pub(crate) fn yardstick_ms() -> f64 {
+/// The machine's speed at this moment ([`YARDSTICK`]), ms, one value per core: fixed work on
+/// every core at once, so that a run's figures can be read against the phase the machine was
+/// in (the shared dev VM runs the same code up to twice as slow from one hour to the next, and
+/// its two vCPUs need not be slow together).
+pub(crate) fn yardstick_ms() -> Vec<f64> {
     let side = 1024;
     let Ok(grid) = GridGeometry::centred(0.0, 0.0, 0.25, side, side) else {
-        return f64::NAN;
+        return Vec::new();
     };
     let dem: Vec<f32> = (0..side * side)
         .map(|i| {
@@ -37,8 +38,21 @@ pub(crate) fn yardstick_ms() -> f64 {
             3.0 * (0.013 * c).sin() * (0.011 * r).cos() + 0.002 * c
         })
         .collect();
-    median_ms(15, || {
-        let _ = pinpoint_core::hazard::slope::horn_slope_deg(&dem, &grid);
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    let (dem, grid) = (&dem, &grid);
+    std::thread::scope(|scope| {
+        let runs: Vec<_> = (0..cores)
+            .map(|_| {
+                scope.spawn(move || {
+                    median_ms(15, || {
+                        let _ = pinpoint_core::hazard::slope::horn_slope_deg(dem, grid);
+                    })
+                })
+            })
+            .collect();
+        runs.into_iter()
+            .map(|r| r.join().unwrap_or(f64::NAN))
+            .collect()
     })
 }
 
@@ -130,4 +144,15 @@ pub fn sim(seed: u64, runs: usize, shadows: bool) -> Result<serde_json::Value, B
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_yardstick_times_every_core() {
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+        let ms = super::yardstick_ms();
+        assert_eq!(ms.len(), cores);
+        assert!(ms.iter().all(|t| t.is_finite() && *t > 0.0), "{ms:?}");
+    }
 }

@@ -794,7 +794,7 @@ pub async fn run(args: &E2eArgs) -> Result<Value, String> {
             "Site queries: N tasks sharing one gRPC channel, together at query_rate_hz, from the first site until the feed ends; every answer timed.",
             "The load run flies the flash LIDAR at 128 x 128 (16384 returns a frame; the demo's is 64 x 64): lidar_16k_to_dem_p99_ms is its dem_lidar p99 (stripe frames of 121 returns are in the same histogram).",
             "peak_rss_mb = VmHWM of the nominal runs' pinpointd. The load run samples VmRSS every 0.5 s; growth = (max after warm-up - value at warm-up) / value at warm-up, end growth the same with the last sample, warm-up = the first quarter of the run; rss_max_mb_per_5s is the series.",
-            "vm_yardstick: fixed work timed in this process with no pinpointd running, before the iceoryx2 nominal run, between it and the gRPC one, and after that: the machine's speed during each run, to read the figures against (on the 2-core dev VM it took 4.2 ms in a quiet phase and up to twice that in slow ones).",
+            "vm_yardstick: fixed work timed in this process with no pinpointd running, on every core at once (one value per core), before the iceoryx2 nominal run, between it and the gRPC one, and after that: the machine's speed around each run, to read the figures against (on the 2-core dev VM a core took about 4 ms in a quiet phase and up to twice that in slow ones).",
             "The simulated acquisition's frames are rendered before the runs and replayed by this process on the same 2 cores as pinpointd and the query clients (until 2026-12-14 they were rendered live, at about 0.1 core on average and in bursts)."
         ],
     }))
