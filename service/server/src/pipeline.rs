@@ -252,18 +252,18 @@ fn run_terrain(
     loop {
         let mut changed = false;
         match inbox.recv_timeout(TERRAIN_POLL) {
-            Ok(msg) => {
+            Ok(first) => {
                 // A fusion that falls due goes out after the frame that made it due, not after
                 // the frames queued behind it: at the first LIDAR frame, the range image and a
                 // camera frame arrive together, and orthorectifying the image (10-25 ms) would
                 // age the range image's data before its fusion.
-                terrain.ingest(&msg.frame, msg.pose, Some(msg.accepted_at));
-                terrain.poll_fusion(Instant::now());
-                changed = true;
-                while let Ok(msg) = inbox.try_recv() {
+                let mut next = Some(first);
+                while let Some(msg) = next {
                     terrain.ingest(&msg.frame, msg.pose, Some(msg.accepted_at));
                     terrain.poll_fusion(Instant::now());
+                    next = inbox.try_recv().ok();
                 }
+                changed = true;
             }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return,

@@ -893,10 +893,8 @@ impl RollingDem {
 
     /// Storage slot of window cell (row, col).
     fn slot(&self, row: usize, col: usize) -> usize {
-        let (rows, cols) = (self.config.rows as i64, self.config.cols as i64);
-        let r = (self.first_row + row as i64).rem_euclid(rows) as usize;
-        let c = (self.first_col + col as i64).rem_euclid(cols) as usize;
-        r * self.config.cols + c
+        ring(self.first_row, row, self.config.rows) * self.config.cols
+            + ring(self.first_col, col, self.config.cols)
     }
 
     /// The first global (row, col) of a window at the current cell size centred on the cell
@@ -981,9 +979,7 @@ impl RollingDem {
             &mut self.cells,
             Cells::new(self.config.rows * self.config.cols),
         );
-        let (rows, cols) = (self.config.rows as i64, self.config.cols as i64);
-        let slot_row = |first: i64, r: usize| (first + r as i64).rem_euclid(rows) as usize;
-        let slot_col = |first: i64, c: usize| (first + c as i64).rem_euclid(cols) as usize;
+        let (rows, cols) = (self.config.rows, self.config.cols);
         let east: Vec<f64> = (0..geometry.cols)
             .map(|c| geometry.cell_centre(0, c).0)
             .collect();
@@ -994,11 +990,11 @@ impl RollingDem {
         // and the prior's column (row).
         let old_col: Vec<Option<usize>> = east
             .iter()
-            .map(|&e| old_geometry.col_of(e).map(|c| slot_col(old_first_col, c)))
+            .map(|&e| old_geometry.col_of(e).map(|c| ring(old_first_col, c, cols)))
             .collect();
         let old_row: Vec<Option<usize>> = north
             .iter()
-            .map(|&n| old_geometry.row_of(n).map(|r| slot_row(old_first_row, r)))
+            .map(|&n| old_geometry.row_of(n).map(|r| ring(old_first_row, r, rows)))
             .collect();
         let prior = self.prior.as_ref();
         let prior_col: Vec<Option<usize>> = east
@@ -1009,11 +1005,10 @@ impl RollingDem {
             .iter()
             .map(|&n| prior.and_then(|p| p.geometry.row_of(n)))
             .collect();
-        let stride = self.config.cols;
         for (row, (&o_row, &p_row)) in old_row.iter().zip(&prior_row).enumerate() {
-            let slot_base = slot_row(self.first_row, row) * stride;
+            let slot_base = ring(self.first_row, row, rows) * cols;
             for (col, (&o_col, &p_col)) in old_col.iter().zip(&prior_col).enumerate() {
-                let i = slot_base + slot_col(self.first_col, col);
+                let i = slot_base + ring(self.first_col, col, cols);
                 let prior_m = match (prior, p_row, p_col) {
                     (Some(p), Some(pr), Some(pc)) => p
                         .elevation_m
@@ -1027,7 +1022,7 @@ impl RollingDem {
                 let (Some(o_row), Some(o_col)) = (o_row, o_col) else {
                     continue;
                 };
-                let j = o_row * stride + o_col;
+                let j = o_row * cols + o_col;
                 let c = &old_cells;
                 if refining
                     && let (Some(&count), Some(&mean)) = (c.count.get(j), c.mean_m.get(j))
@@ -1055,17 +1050,17 @@ impl RollingDem {
                 .map(|c| {
                     geometry
                         .col_of(old_geometry.cell_centre(0, c).0)
-                        .map(|nc| slot_col(self.first_col, nc))
+                        .map(|nc| ring(self.first_col, nc, cols))
                 })
                 .collect();
             for r in 0..old_geometry.rows {
                 let Some(new_row) = geometry.row_of(old_geometry.cell_centre(r, 0).1) else {
                     continue;
                 };
-                let new_base = slot_row(self.first_row, new_row) * stride;
-                let old_base = slot_row(old_first_row, r) * stride;
+                let new_base = ring(self.first_row, new_row, rows) * cols;
+                let old_base = ring(old_first_row, r, rows) * cols;
                 for (c, &n_col) in new_col.iter().enumerate() {
-                    let j = old_base + slot_col(old_first_col, c);
+                    let j = old_base + ring(old_first_col, c, cols);
                     let (Some(&count), Some(&mean), Some(n_col)) =
                         (old_cells.count.get(j), old_cells.mean_m.get(j), n_col)
                     else {
@@ -1310,6 +1305,12 @@ fn fill_from_nearest(rows: usize, cols: usize, previous: &[f64]) -> Option<Vec<f
 }
 
 /// The storage cells of `run` (empty when out of range, which the callers' runs never are).
+/// Where the window's row (column) `k` is stored along an axis of `n` slots whose first is the
+/// global row (column) `first`: the storage is a ring, so a shift moves no cells.
+fn ring(first: i64, k: usize, n: usize) -> usize {
+    (first + k as i64).rem_euclid(n as i64) as usize
+}
+
 fn part<'a, T>(values: &'a [T], run: &std::ops::Range<usize>) -> &'a [T] {
     values.get(run.clone()).unwrap_or(&[])
 }
